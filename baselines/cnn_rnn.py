@@ -1,0 +1,141 @@
+"""The paper's network (Mottaghi et al. 2016, "Model"): image and force towers + an identity-initialised ReLU RNN.
+
+    I    = [image_tower(x); force_tower(f)]          x: RGB-M(-D) image, f: force image
+    h_0  = ReLU(W0 I)                                 "the first hidden unit is only a function of I"
+    h_t  = ReLU(W [I; h_{t-1}])    t = 1 .. T-1       one W shared over steps; its h-part starts as identity
+    o_t  = SoftMax(g(h_t))                            g: linear, "augmented by a ReLU" (see below)
+
+Reading of g. The paper says "g is a linear function, which is augmented by a ReLU". A ReLU *after* the
+linear map would make every logit >= 0 (a class could never be scored below an unscored one, and dead units
+get no gradient); and the authors' released code (allenai/forces, layers/RNNlayer.lua, ``maxUnit``) applies a
+plain ``nn.Linear(hidDim, outDim)`` to the hidden state, which is itself the output of ``Linear + ReLU``. So
+we read the ReLU as the one in front of g: g(h) = Linear(ReLU(h)) = Linear(h_t), since h_t is already a ReLU
+output. Logits are unconstrained and go to a cross entropy (the softmax lives in the loss / in argmax).
+
+Unlike the released code (separate weights per step, no identity init; REFERENCE.md), we follow the text: W is
+shared across steps and its recurrent block is initialised to the identity, after Le et al. 2015 (IRNN), whom
+the paper cites; the I-block and W0 are drawn from N(0, ``input_init_std``), biases zero. The input I is the
+same at every step and no predicted label is fed back, so the whole sequence is one unrolled pass (no teacher
+forcing) and greedy decoding is a per-step argmax, cut at the first stop.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+from torch import nn
+
+from baselines.registry import register_model, terminate_at_stop
+from baselines.towers import ALEXNET_FC_WIDTH, EXTRA_CHANNEL_STD, ForceTower, ImageTower
+from benchmark.directions import NUM_CLASSES, SEQUENCE_LENGTH
+
+
+@dataclass
+class CnnRnnConfig:
+    image_tower: str = "alexnet"  # "alexnet" (fc7, 4096) | "resnet18" (pooled, 512)
+    depth: bool = False  # image tower input RGB-M-D (5 channels) instead of RGB-M (4)
+    hidden: int = 1000  # RNN hidden units (paper: 1000)
+    steps: int = SEQUENCE_LENGTH  # T: predicted velocity steps (6)
+    num_classes: int = NUM_CLASSES  # |L|: 17 directions + stop
+    pretrained: str = "none"  # image tower init: "none" | "imagenet" | path to a torchvision state dict
+    force_pretrained: str | None = None  # force tower (AlexNet) init; None: follow `pretrained` (see below)
+    fc_width: int = ALEXNET_FC_WIDTH  # AlexNet fc6/fc7 width, both towers (4096; smaller only for fast tests)
+    extra_channel_std: float = EXTRA_CHANNEL_STD  # N(0, std) init of the first conv's M / depth filters
+    input_init_std: float = 0.001  # N(0, std) init of W0 and the I-block of W (Le et al. 2015)
+
+    @property
+    def image_channels(self) -> int:
+        return 5 if self.depth else 4
+
+    def resolved_force_pretrained(self) -> str:
+        if self.force_pretrained is not None:
+            return self.force_pretrained
+        if str(self.pretrained).lower() in ("none", "imagenet") or self.image_tower == "alexnet":
+            return self.pretrained  # the same ImageNet AlexNet / the same AlexNet state dict file
+        raise ValueError(
+            f"pretrained={self.pretrained!r} is a {self.image_tower} state dict, which does not fit the force "
+            "tower (AlexNet): set force_pretrained to an AlexNet state dict path, 'imagenet' or 'none'"
+        )
+
+
+class CnnRnn(nn.Module):
+    def __init__(self, config: CnnRnnConfig):
+        super().__init__()
+        self.config = config
+        self.image_tower = ImageTower(
+            config.image_tower, config.image_channels, config.pretrained, config.fc_width, config.extra_channel_std
+        )
+        self.force_tower = ForceTower(config.resolved_force_pretrained(), config.fc_width)
+        d, h = self.image_tower.out_dim + self.force_tower.out_dim, config.hidden
+        self.feature_dim = d  # D: size of the joint embedding I
+        self.rnn_start = nn.Linear(d, h)  # W0: I -> h_0
+        self.rnn_step = nn.Linear(d + h, h)  # W: [I; h_{t-1}] -> h_t, shared over steps
+        self.head = nn.Linear(h, config.num_classes)  # g: h_t -> logits
+        self.reset_rnn_parameters()
+
+    @torch.no_grad()
+    def reset_rnn_parameters(self) -> None:
+        d, std = self.feature_dim, self.config.input_init_std
+        self.rnn_start.weight.normal_(0.0, std)
+        self.rnn_start.bias.zero_()
+        self.rnn_step.weight[:, :d].normal_(0.0, std)  # (h, D) I-block
+        self.rnn_step.weight[:, d:].copy_(torch.eye(self.config.hidden))  # (h, h) recurrent block = identity
+        self.rnn_step.bias.zero_()
+
+    def forward_features(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """The joint embedding I: (B, D), D = image tower dim + 4096."""
+        x, f = batch["image"], batch["force_image"]  # (B, 4|5, H, W), (B, 3, H, W)
+        return torch.cat([self.image_tower(x), self.force_tower(f)], dim=1)  # (B, D)
+
+    def forward_head(self, features: torch.Tensor) -> torch.Tensor:
+        """Unroll the RNN from I (B, D): logits (B, T, num_classes)."""
+        h = torch.relu(self.rnn_start(features))  # (B, hidden) h_0
+        logits = [self.head(h)]  # o_0 before softmax: (B, num_classes)
+        for _ in range(1, self.config.steps):
+            h = torch.relu(self.rnn_step(torch.cat([features, h], dim=1)))  # (B, hidden) h_t
+            logits.append(self.head(h))
+        return torch.stack(logits, dim=1)  # (B, T, num_classes)
+
+    def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        return self.forward_head(self.forward_features(batch))  # (B, T, num_classes)
+
+    @torch.no_grad()
+    def predict(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Greedy decoding: v_t = argmax o_t until the first stop, stop after it. (B, T) int64.
+
+        Leaves train / eval mode to the caller (call ``model.eval()`` first for deterministic dropout).
+        """
+        return terminate_at_stop(self(batch).argmax(dim=-1))
+
+    def extra_repr(self) -> str:
+        return ", ".join(f"{k}={v!r}" for k, v in asdict(self.config).items())
+
+
+def _factory(image_tower: str, depth: bool):
+    def build(**kwargs) -> CnnRnn:
+        return CnnRnn(CnnRnnConfig(image_tower=image_tower, depth=depth, **kwargs))
+
+    return build
+
+
+_TINY = dict(hidden=32, fc_width=64)  # a fast variant for smoke tests (same graph, narrow fc6/fc7 and RNN)
+_IN = ("rgb", "mask", "force_image")
+_IN_D = ("rgb", "mask", "depth", "force_image")
+
+alexnet = register_model(
+    "alexnet", description="Ours w/ AlexNet: AlexNet RGB-M image tower + AlexNet force tower + ReLU RNN",
+    input_contract=_IN, tiny_kwargs=_TINY,
+)(_factory("alexnet", False))
+alexnet_depth = register_model(
+    "alexnet_depth", description="Ours w/ AlexNet + depth: RGB-M-D image tower, otherwise as alexnet",
+    input_contract=_IN_D, tiny_kwargs=_TINY,
+)(_factory("alexnet", True))
+resnet = register_model(
+    "resnet", description="Ours w/ ResNet-18: ResNet-18 RGB-M image tower + AlexNet force tower + ReLU RNN",
+    input_contract=_IN, tiny_kwargs=_TINY,
+)(_factory("resnet18", False))
+resnet_depth = register_model(
+    "resnet_depth", description="Ours w/ ResNet-18 + depth: RGB-M-D image tower, otherwise as resnet",
+    input_contract=_IN_D, tiny_kwargs=_TINY,
+)(_factory("resnet18", True))

@@ -1,0 +1,191 @@
+"""The ``forscene-bench`` command line. Sub-commands live beside the code they drive; this file wires them.
+
+Every user error (bad scene JSON, unknown model, a dataset of another format, ...) prints one line naming
+the file, field or value and exits with code 2. Heavy backends are imported only inside the commands.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+EXIT_USAGE = 2
+
+
+class UserError(Exception):
+    """An error in what the user gave us: printed as one line, exit code 2."""
+
+
+def _user_errors() -> tuple[type[BaseException], ...]:
+    from .dataset import DatasetError
+    from .scene import SceneError
+
+    errors: list[type[BaseException]] = [UserError, SceneError, DatasetError]
+    try:  # optional modules register their own error types
+        from . import cli_errors
+
+        errors.extend(cli_errors.ERRORS)
+    except ImportError:
+        pass
+    return tuple(errors)
+
+
+def parse_vector(text: str, n: int, name: str) -> list[float]:
+    """'1,2,3' -> [1.0, 2.0, 3.0]; a clear error naming the option otherwise."""
+    import math
+
+    parts = text.split(",")
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        raise UserError(f"{name}: expected {n} comma-separated numbers, got {text!r}") from None
+    if len(values) != n or not all(math.isfinite(v) for v in values):
+        raise UserError(f"{name}: expected {n} finite comma-separated numbers, got {text!r}")
+    return values
+
+
+# ---- data ------------------------------------------------------------------------------------------------
+def cmd_data_build(args) -> int:
+    from .dataset import BuildConfig, build_dataset
+
+    if args.source == "procedural":
+        from .sources import ProceduralSource
+
+        source = ProceduralSource(scenes=args.scenes)
+    elif args.source == "sunrgbd":
+        if args.root is None:
+            raise UserError("--source sunrgbd needs --root PATH (the SUN RGB-D folder)")
+        from .sunrgbd import SunRgbdSource
+
+        source = SunRgbdSource(args.root, split_file=args.split_file, limit=args.scenes)
+    else:  # argparse restricts the choices
+        raise UserError(f"unknown --source {args.source!r}")
+    manifest = build_dataset(source, args.out, BuildConfig(seed=args.seed), workers=args.workers,
+                             progress=not args.quiet)
+    c = manifest["counts"]
+    print(f"dataset {args.out}: {c['scenes']} scenes, {c['pushes']} pushes "
+          f"(by split {c['pushes_by_split']}), checksum {manifest['checksum'][:12]}")
+    if "build_report" in manifest:
+        print(json.dumps(manifest["build_report"], indent=1))
+    return 0
+
+
+def cmd_data_info(args) -> int:
+    from .inspect_data import dataset_info, format_info
+
+    print(format_info(dataset_info(args.dir)))
+    return 0
+
+
+def cmd_data_show(args) -> int:
+    from .visualize import show_sample
+
+    path = show_sample(args.dir, args.sample, args.out)
+    print(f"wrote {path}")
+    return 0
+
+
+def cmd_simulate(args) -> int:
+    import numpy as np
+
+    from .dataset import LabelConfig
+    from .directions import describe, label_sequence
+    from .physics import PhysicsConfig, Simulator
+    from .scene import load_scene
+
+    scene = load_scene(args.scene)
+    obj = scene.object(args.object)
+    point = parse_vector(args.point, 3, "--point")
+    force = parse_vector(args.force, 3, "--force")
+    if args.level < 1:
+        raise UserError(f"--level: must be a positive integer, got {args.level}")
+    impulse = np.asarray(force) * args.level
+    labels_cfg = LabelConfig()
+    with Simulator(scene, PhysicsConfig()) as sim:
+        traj = sim.push(obj.id, point, impulse)
+        velocities = traj.sampled_velocities(labels_cfg.sample_ticks)
+        labels = label_sequence(velocities, labels_cfg.stop_speed)
+        result = {
+            "scene": scene.scene_id, "object": obj.id, "category": obj.category, "static": obj.immovable,
+            "unstable_while_settling": obj.id in sim.unstable,
+            "impulse": impulse.tolist(), "point": point,
+            "ticks": traj.ticks, "rested": traj.rested,
+            "sample_ticks": list(labels_cfg.sample_ticks),
+            "velocities": velocities.round(6).tolist(),
+            "labels": labels.tolist(), "names": describe(labels),
+            "final_position": traj.position[-1].round(6).tolist() if traj.ticks else None,
+        }
+    print(json.dumps(result, indent=1))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+
+    parser = argparse.ArgumentParser(
+        prog="forscene-bench",
+        description="Benchmark for predicting the effect of forces on objects in images (ForScene).",
+    )
+    parser.add_argument("--version", action="version", version=f"forscene-bench {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    data = sub.add_parser("data", help="build and inspect datasets")
+    dsub = data.add_subparsers(dest="data_command", required=True)
+    b = dsub.add_parser("build", help="build (or resume) a dataset")
+    b.add_argument("--source", choices=["procedural", "sunrgbd"], default="procedural")
+    b.add_argument("--scenes", type=int, default=200, help="procedural: number of scenes; sunrgbd: at most this many")
+    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--workers", type=int, default=2)
+    b.add_argument("--out", default="data/forscene-procedural")
+    b.add_argument("--root", default=None, help="sunrgbd: the SUN RGB-D root folder")
+    b.add_argument("--split-file", default=None, help="sunrgbd: allsplit.mat (default: look under the root)")
+    b.add_argument("--quiet", action="store_true", help="no progress bar")
+    b.set_defaults(func=cmd_data_build)
+    i = dsub.add_parser("info", help="counts and histograms of a dataset")
+    i.add_argument("dir")
+    i.set_defaults(func=cmd_data_info)
+    s = dsub.add_parser("show", help="draw one push: image, box, force arrow, true motion, force image")
+    s.add_argument("dir")
+    s.add_argument("--sample", required=True, help="a push_id or a row number")
+    s.add_argument("--out", required=True, help="output PNG")
+    s.set_defaults(func=cmd_data_show)
+    try:
+        from . import cli_sunrgbd
+
+        cli_sunrgbd.add_parsers(dsub)
+    except ImportError:
+        pass
+
+    sim = sub.add_parser("simulate", help="push one object of a scene JSON and print the motion")
+    sim.add_argument("--scene", required=True)
+    sim.add_argument("--object", required=True, type=int)
+    sim.add_argument("--point", required=True, help="X,Y,Z impact point, world metres")
+    sim.add_argument("--force", required=True, help="FX,FY,FZ impulse, N s (multiplied by --level)")
+    sim.add_argument("--level", type=int, default=1)
+    sim.set_defaults(func=cmd_simulate)
+
+    try:
+        from . import cli_train
+
+        cli_train.add_parsers(sub)
+    except ImportError:
+        pass
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except _user_errors() as e:
+        print(f"forscene-bench: error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("forscene-bench: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

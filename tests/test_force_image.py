@@ -1,0 +1,127 @@
+"""Force image and mask encodings (benchmark.force_image): colour wheel, blob sigma and place, box mask."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from benchmark import force_image as fi
+
+SRC = (427, 561)  # (H, W) of a Kinect v1 frame
+
+
+def test_colour_at_the_centre_encodes_azimuth_and_level():
+    azimuths = np.array([0.0, 45.0, 90.0, 135.0, 200.0, 315.0, 359.0])
+    levels = np.array([1, 2, 3, 3, 2, 1, 3])
+    img = fi.force_images(np.full(7, 100), np.full(7, 50), azimuths, levels, 3, SRC)
+    assert img.shape == (7, 3, *SRC) and img.dtype == np.float32
+    centre = img[:, :, 50, 100]  # (7, 3) RGB at the impact pixel
+    hue, sat, val = fi.rgb_to_hsv(centre)
+    np.testing.assert_allclose(val, 1.0, atol=1e-6)  # value = the blob, peak 1
+    np.testing.assert_allclose(sat, levels / 3, atol=1e-5)
+    np.testing.assert_allclose(fi.azimuth_from_colour(centre), azimuths, atol=1e-3)
+    assert hue[0] == pytest.approx(0.0, abs=1e-6)
+
+
+def test_wheel_primaries():
+    rgb = fi.wheel_colour([0, 120, 240, 60], [1, 1, 1, 1])
+    np.testing.assert_allclose(rgb, [[1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 0]], atol=1e-6)
+    np.testing.assert_allclose(fi.wheel_colour([77.0], [0.0]), [[1, 1, 1]])  # no magnitude: white
+
+
+def test_sigma_is_five_source_pixels():
+    img = fi.force_images(200, 150, 30.0, 3, 3, SRC)[0]  # full saturation at 30 deg: R = value
+    value = img.max(axis=0)  # (H, W): the HSV value
+    assert value[150, 205] == pytest.approx(np.exp(-0.5), rel=1e-5)  # 5 px right
+    assert value[145, 200] == pytest.approx(np.exp(-0.5), rel=1e-5)  # 5 px up
+    assert value[160, 200] == pytest.approx(np.exp(-2.0), rel=1e-5)  # 10 px down
+    # and a moment fit: the blob's spread along x is 5 px
+    row = value[150]
+    xs = np.arange(row.size)
+    mean = (row * xs).sum() / row.sum()
+    assert np.sqrt((row * (xs - mean) ** 2).sum() / row.sum()) == pytest.approx(5.0, rel=1e-3)
+
+
+def test_sigma_scales_with_output_size():
+    src, out = (400, 800), (200, 400)  # half size: sigma 2.5 px
+    img = fi.force_images(401, 201, 0.0, 3, 3, src, out)[0]  # source pixel 401 -> output 200.25
+    value = img.max(axis=0)
+    row = value[100]
+    xs = np.arange(row.size)
+    mean = (row * xs).sum() / row.sum()
+    assert mean == pytest.approx((401 + 0.5) / 2 - 0.5, abs=1e-3)
+    assert np.sqrt((row * (xs - mean) ** 2).sum() / row.sum()) == pytest.approx(2.5, rel=1e-2)
+
+
+@pytest.mark.parametrize("out", [(64, 64), (227, 227), (100, 160)])
+def test_blob_sits_at_the_impact_pixel_after_resizing(out):
+    rng = np.random.default_rng(0)
+    u, v = rng.integers(0, SRC[1], 16), rng.integers(0, SRC[0], 16)
+    img = fi.force_images(u, v, rng.uniform(0, 360, 16), rng.integers(1, 4, 16), 3, SRC, out)
+    assert img.shape == (16, 3, *out)
+    value = img.max(axis=1).reshape(16, -1)
+    rows, cols = np.unravel_index(value.argmax(axis=1), out)
+    expect_rows = np.floor((v + 0.5) * out[0] / SRC[0])  # the output pixel holding the source pixel centre
+    expect_cols = np.floor((u + 0.5) * out[1] / SRC[1])
+    np.testing.assert_array_equal(rows, expect_rows)
+    np.testing.assert_array_equal(cols, expect_cols)
+
+
+def test_torch_twin_matches_numpy():
+    torch = pytest.importorskip("torch")
+    rng = np.random.default_rng(1)
+    u, v = rng.integers(0, SRC[1], 8), rng.integers(0, SRC[0], 8)
+    az, lev = rng.uniform(0, 360, 8), rng.integers(1, 4, 8)
+    ref = fi.force_images(u, v, az, lev, 3, SRC, (64, 80))
+    got = fi.force_images_torch(torch.as_tensor(u), torch.as_tensor(v), torch.as_tensor(az), torch.as_tensor(lev),
+                                3, SRC, (64, 80))
+    np.testing.assert_allclose(got.numpy(), ref, atol=1e-5)
+    boxes = np.array([[10, 20, 200, 300], [300, 100, 560, 420]], dtype=np.float64)
+    np.testing.assert_allclose(fi.box_masks_torch(torch.as_tensor(boxes), SRC, (64, 80)).numpy(),
+                               fi.box_masks(boxes, SRC, (64, 80)), atol=1e-5)
+
+
+def test_mask_is_one_inside_and_zero_far_outside():
+    boxes = np.array([[100, 80, 300, 250], [0, 0, 561, 427]])
+    m = fi.box_masks(boxes, SRC)
+    assert m.shape == (2, 1, *SRC) and m.dtype == np.float32
+    assert m[0, 0, 165, 200] == pytest.approx(1.0, abs=1e-6)  # box centre
+    assert m[0, 0, 400, 500] == pytest.approx(0.0, abs=1e-6)  # far outside
+    assert m[0, 0, 165, 100] == pytest.approx(0.5, abs=0.02)  # on the left edge: half the kernel
+    assert m[1, 0, 200, 280] == pytest.approx(1.0, abs=1e-6)
+    small = fi.box_masks(boxes, SRC, (64, 64))
+    assert small.shape == (2, 1, 64, 64)
+    cy, cx = int(165 * 64 / 427), int(200 * 64 / 561)
+    assert small[0, 0, cy, cx] == pytest.approx(1.0, abs=1e-4) and small[0, 0, 63, 63] < 1e-6
+    hard = fi.box_masks(boxes, SRC, blur_sigma_px=0)
+    assert set(np.unique(hard)) == {0.0, 1.0} and hard[0].sum() == 200 * 170
+
+
+def test_mask_matches_opencv_blur_of_the_binary_box():
+    cv2 = pytest.importorskip("cv2")
+    binary = np.zeros(SRC, np.float32)
+    binary[80:250, 100:300] = 1.0
+    sigma = fi.MASK_SIGMA_PX
+    ksize = int(2 * np.ceil(4 * sigma) + 1)
+    ref = cv2.GaussianBlur(binary, (ksize, ksize), sigma, borderType=cv2.BORDER_CONSTANT)
+    ours = fi.box_masks([[100, 80, 300, 250]], SRC)[0, 0]
+    assert np.abs(ours - ref).max() < 0.02  # sampled vs continuous kernel: close, not equal
+
+
+def test_batch_of_128_at_64px_is_fast():
+    rng = np.random.default_rng(2)
+    n = 128
+    u, v = rng.integers(0, SRC[1], n), rng.integers(0, SRC[0], n)
+    az, lev = rng.uniform(0, 360, n), rng.integers(1, 4, n)
+    x0, y0 = rng.uniform(0, 400, n), rng.uniform(0, 300, n)
+    boxes = np.stack([x0, y0, x0 + 100, y0 + 100], axis=1)
+    fi.force_images(u, v, az, lev, 3, SRC, (64, 64))  # warm up
+    start = time.perf_counter()
+    for _ in range(5):
+        img = fi.force_images(u, v, az, lev, 3, SRC, (64, 64))
+        mask = fi.box_masks(boxes, SRC, (64, 64))
+    per_batch = (time.perf_counter() - start) / 5
+    assert img.shape == (n, 3, 64, 64) and mask.shape == (n, 1, 64, 64)
+    assert per_batch < 0.05  # a few ms in practice; generous for a loaded CI machine
