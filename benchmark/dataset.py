@@ -127,7 +127,8 @@ def simulate_scene(images: SceneImages, rng: np.random.Generator, config: BuildC
     scene = images.scene
     rows: list[dict] = []
     trajectories: dict[str, np.ndarray] = {}
-    counts = {"objects": len(scene.objects), "pushable": 0, "unstable": 0, "invisible": 0, "pushes": 0}
+    counts = {"objects": len(scene.objects), "pushable": 0, "unstable": 0, "invisible": 0, "not_chosen": 0,
+              "pushes": 0}
     ys, xs = np.nonzero(images.instances)
     ids = images.instances[ys, xs]
     order = np.argsort(ids, kind="stable")
@@ -135,18 +136,28 @@ def simulate_scene(images: SceneImages, rng: np.random.Generator, config: BuildC
     starts = np.searchsorted(ids, [o.id for o in scene.objects], side="left")
     ends = np.searchsorted(ids, [o.id for o in scene.objects], side="right")
     with Simulator(scene, config.physics) as sim:
+        candidates = []
         for obj, s, e in zip(scene.objects, starts, ends):
             if obj.category not in PUSHED or obj.immovable:
                 continue
             counts["pushable"] += 1
             if obj.id in sim.unstable:
                 counts["unstable"] += 1
-                continue
-            pushes = sample_pushes(obj.id, obj.box, scene.camera, pixels[s:e], rng, config.forces)
+            elif e - s < config.forces.min_visible_pixels:
+                counts["invisible"] += 1
+            else:
+                candidates.append((obj, pixels[s:e]))
+        if len(candidates) > config.forces.objects_per_scene:
+            keep = np.sort(rng.choice(len(candidates), config.forces.objects_per_scene, replace=False))
+            counts["not_chosen"] = len(candidates) - len(keep)
+            candidates = [candidates[i] for i in keep]
+        for obj, visible in candidates:
+            pushes = sample_pushes(obj.id, obj.box, scene.camera, visible, rng, config.forces)
             if not pushes:
                 counts["invisible"] += 1
                 continue
-            box2d = scene.box2d(obj)
+            # The 2D box: annotated (SUN RGB-D), else the tight box of the visible pixels (x1, y1 exclusive).
+            box2d = obj.box2d if obj.box2d is not None else np.r_[visible.min(axis=0), visible.max(axis=0) + 1]
             for push in pushes:
                 traj = sim.push(obj.id, push.point, push.impulse)
                 velocities = traj.sampled_velocities(config.labels.sample_ticks)

@@ -19,10 +19,11 @@ from .scene import Box, Camera
 
 @dataclass(frozen=True)
 class ForceConfig:
-    points_per_object: int = 1  # impact pixels sampled per visible movable object
+    objects_per_scene: int = 10  # at most this many visible movable objects pushed per scene (random choice)
+    points_per_object: int = 1  # impact pixels sampled per pushed object
     levels: int = 3  # magnitude levels: the same direction at 1x, 2x, ... levels x the unit impulse
-    unit_impulse_min: float = 0.15  # N s; the per-push unit impulse is uniform in [min, max] ...
-    unit_impulse_max: float = 0.45  # ... (mass 1 kg: 1x gives dv = unit m/s for a push through the centre)
+    unit_impulse_min: float = 0.04  # N s; the per-push unit impulse is log-uniform in [min, max] ...
+    unit_impulse_max: float = 1.20  # ... (mass 1 kg: 1x gives dv = unit m/s for a push through the centre)
     max_angle_deg: float = 60.0  # side faces: push azimuth within this of the face's inward normal
     min_visible_pixels: int = 20  # an object with fewer visible pixels is not pushed
 
@@ -103,7 +104,7 @@ def sample_pushes(
         if hit is None:
             continue
         azimuth = push_azimuth(hit.normal, rng, config.max_angle_deg)
-        unit = rng.uniform(config.unit_impulse_min, config.unit_impulse_max)
+        unit = math.exp(rng.uniform(math.log(config.unit_impulse_min), math.log(config.unit_impulse_max)))
         direction = np.array([math.cos(math.radians(azimuth)), math.sin(math.radians(azimuth)), 0.0])
         for level in range(1, config.levels + 1):
             pushes.append(Push(object_id, k, level, (u, v), hit.point, azimuth, direction * unit * level))

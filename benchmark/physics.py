@@ -34,6 +34,7 @@ class PhysicsConfig:
     angular_damping: float = 0.87
     collision_margin: float = 0.0  # metres; boxes have no margin in the released scenes
     solver_iterations: int = 50  # Bullet constraint solver iterations per step
+    maximal_coordinates: bool = False  # True: plain btRigidBody (2.5x faster, but restoreState is not bit-exact)
     max_ticks: int = 100  # a push is simulated for at most this many ticks
     rest_linear: float = 0.01  # rest: L1 norm of linear velocity (m/s) under this ...
     rest_angular: float = 0.01  # ... and of angular velocity (rad/s) under this
@@ -143,6 +144,7 @@ class Simulator:
             baseCollisionShapeIndex=shape,
             basePosition=[float(x) for x in centre],
             baseOrientation=yaw_quaternion(yaw),
+            useMaximalCoordinates=c.maximal_coordinates,
         )
         self._call(
             p.changeDynamics,
@@ -228,6 +230,11 @@ class Simulator:
         return Trajectory(position[:n], orientation[:n], linear[:n], angular[:n], rested)
 
     def _apply_impulse(self, body: int, mass: float, point: np.ndarray, impulse: np.ndarray) -> None:
+        lin, ang = self.velocities_after_impulse(body, mass, point, impulse)
+        self._call(self.p.resetBaseVelocity, body, lin, ang)
+
+    def velocities_after_impulse(self, body: int, mass: float, point: np.ndarray, impulse: np.ndarray):
+        """Linear and angular velocity of ``body`` right after ``impulse`` at ``point`` (lists, world frame)."""
         p = self.p
         pos, orn = self._call(p.getBasePositionAndOrientation, body)
         lin, ang = self._call(p.getBaseVelocity, body)
@@ -237,7 +244,7 @@ class Simulator:
         r = point - np.array(pos)
         new_lin = np.array(lin) + impulse / mass
         new_ang = np.array(ang) + inertia_world_inv @ np.cross(r, impulse)
-        self._call(p.resetBaseVelocity, body, new_lin.tolist(), new_ang.tolist())
+        return new_lin.tolist(), new_ang.tolist()
 
     def close(self) -> None:
         if self.client is not None:

@@ -40,7 +40,7 @@ class ProceduralConfig:
     camera_yaw_jitter_deg: float = 20.0  # heading relative to the far wall's normal, uniform +- this, degrees
     camera_wall_distance: tuple[float, float] = (0.2, 0.8)  # camera distance from the wall behind it, metres
     camera_lateral: tuple[float, float] = (0.3, 0.7)  # camera position along that wall, fraction of its length
-    camera_clearance: float = 0.5  # no object's footprint comes closer than this to the camera (xy), metres
+    camera_clearance: float = 0.8  # no object's footprint comes closer than this to the camera (xy), metres
 
     # ---- room ----
     room_width: tuple[float, float] = (3.0, 6.0)  # extent across the view (room-frame x), metres
@@ -58,7 +58,7 @@ class ProceduralConfig:
     spread_gap: tuple[float, float] = (0.15, 0.9)  # otherwise the gap along the wall, metres
     follower_prob: float = 0.7  # probability of a companion (night stand by a bed, chair at a desk, ...)
     chair_gap: tuple[float, float] = (0.001, 0.3)  # gap between a chair and its desk or table, metres
-    fixture_prob: float = 0.35  # probability that a wall piece is a static fixture (counter, radiator, ...)
+    fixture_prob: float = 0.15  # probability that a wall piece is a static fixture (counter, radiator, ...)
     n_free: tuple[int, int] = (1, 4)  # free-standing pieces in the room's interior (inclusive range)
     free_clearance: float = 0.3  # free pieces keep at least this from every other piece and wall, metres
     free_distance: tuple[float, float] = (1.5, 4.5)  # free pieces' distance from the camera, metres
@@ -136,7 +136,7 @@ assert set(PUSHED_CATEGORIES) <= set(SIZE_PRIORS), set(PUSHED_CATEGORIES) - set(
 
 # Pieces that line the walls, with relative frequencies.
 WALL_PIECES: dict[str, float] = {
-    "desk": 2.0, "table": 1.0, "cabinet": 1.5, "shelf": 1.0, "bookshelf": 1.0, "dresser": 1.0, "bed": 0.8,
+    "desk": 2.0, "table": 1.0, "cabinet": 1.5, "shelf": 1.0, "bookshelf": 1.0, "dresser": 1.0, "bed": 1.5,
     "sofa": 0.8, "night_stand": 0.8, "drawer": 0.8, "chair": 0.8, "sofa_chair": 0.6, "endtable": 0.5,
     "garbage_bin": 0.8, "box": 0.6, "bench": 0.4, "fridge": 0.4, "stove": 0.3, "whiteboard": 0.3, "toilet": 0.2,
     "cart": 0.3, "computer": 0.3, "speaker": 0.3, "suits_case": 0.3, "back_pack": 0.3, "bag": 0.3,
@@ -206,7 +206,8 @@ class _Rect:
 
     def corners(self):
         c, s, hx, hy = self.c, self.s, self.hx, self.hy
-        return [(self.cx + c * x - s * y, self.cy + s * x + c * y) for x, y in ((-hx, -hy), (hx, -hy), (hx, hy), (-hx, hy))]
+        local = ((-hx, -hy), (hx, -hy), (hx, hy), (-hx, hy))
+        return [(self.cx + c * x - s * y, self.cy + s * x + c * y) for x, y in local]
 
 
 def _separation(a: _Rect, b: _Rect) -> float:
@@ -271,7 +272,6 @@ class _Builder:
         self.cam = _Rect(camera_xy[0], camera_xy[1], 0.0, 1e-3, 1e-3, 10.0, 0.0, "camera")
         self.ceiling = ceiling
         self.boxes: list[_Rect] = []  # floor pieces and small objects, in placement order
-        self.supported: dict[int, int] = {}  # index of a small object -> index of its supporter
         self.used: set[str] = set()
 
     # ---- sampling helpers ----
@@ -325,39 +325,32 @@ class _Builder:
                 self.boxes.append(r)
                 self.used.add(cat)
                 t = along + hx
-                t += self.followers(r, wall_index, (ux, uy), (nx, ny), t, L, yaw)
+                t += self.followers(r, wall_index, a, (ux, uy), (nx, ny), t, L)
                 touch = rng.random() < cfg.touch_prob
                 t += self.uniform(cfg.neighbour_gap if touch else cfg.spread_gap)
             else:
                 t += 0.25
 
-    def followers(self, host: _Rect, wall_index, u, n, t, L, yaw) -> float:
-        """Companions of ``host``; returns how far they advanced along the wall."""
+    def followers(self, host: _Rect, wall_index: int, a, u, n, t: float, L: float) -> float:
+        """Companions of ``host`` (it ends at ``t`` along the wall from ``a``); returns how far they advanced."""
         cfg, rng = self.cfg, self.rng
         advanced = 0.0
         for cat, where in FOLLOWERS.get(host.category, ()):
             if rng.random() >= cfg.follower_prob or cat in self.used & ONCE_PER_ROOM:
                 continue
-            hx, hy, hz = self.size(cat)
-            if where == "side":
-                gap = self.uniform(cfg.neighbour_gap)
-                along = t + advanced + gap + hx
-                off = self.uniform(cfg.wall_gap) + hy
-                ax = host.cx - u[0] * (t - host.hx) - n[0] * host.hy  # back to the wall point at t = 0 ...
-                # ... computed from the host: its centre sits at (t - hx) along and hy + gap off the wall
-                r = _Rect(0, 0, hz, hx, hy, hz, yaw, cat, wall_index)
-                base_x = host.cx - u[0] * host.hx - n[0] * (host.hy)
-                base_y = host.cy - u[1] * host.hx - n[1] * (host.hy)
-                del ax
-                d_along = gap + hx + advanced
-                r = _Rect(base_x + u[0] * (2 * host.hx + d_along) + n[0] * off,
-                          base_y + u[1] * (2 * host.hx + d_along) + n[1] * off, hz, hx, hy, hz, yaw, cat, wall_index)
-                if along + hx <= L and self.free_of(r):
-                    self.boxes.append(r)
-                    self.used.add(cat)
-                    advanced += gap + 2 * hx
-            else:  # in front, facing the host
+            if where == "front":  # in front of the host, facing it
                 self.place_front(host, cat, n)
+                continue
+            hx, hy, hz = self.size(cat)  # next along the wall, touching
+            gap = self.uniform(cfg.neighbour_gap)
+            along = t + advanced + gap + hx
+            off = self.uniform(cfg.wall_gap) + hy
+            r = _Rect(a[0] + u[0] * along + n[0] * off, a[1] + u[1] * along + n[1] * off, hz, hx, hy, hz,
+                      host.yaw, cat, wall_index)
+            if along + hx <= L and self.free_of(r):
+                self.boxes.append(r)
+                self.used.add(cat)
+                advanced += gap + 2 * hx
         return advanced
 
     def place_front(self, host: _Rect, cat: str, n) -> bool:
@@ -442,7 +435,6 @@ class _Builder:
             y = sup.cy + sup.s * lx + sup.c * ly
             r = _Rect(x, y, sup.zmax + hz, hx, hy, hz, sup.yaw + dyaw, cat)
             if self.free_of(r, skip=si):
-                self.supported[len(self.boxes)] = si
                 self.boxes.append(r)
                 return True
         return False

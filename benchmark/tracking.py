@@ -1,0 +1,187 @@
+"""MLflow tracking: where runs are stored, what each run records, and a Lightning callback for per-epoch metrics.
+
+Store. ``--tracking-uri`` wins, then ``MLFLOW_TRACKING_URI``, then a local SQLite store in the runs folder:
+``sqlite:///<cwd>/runs/mlflow.db`` with artifacts under ``runs/mlartifacts`` (``mlflow ui
+--backend-store-uri sqlite:///runs/mlflow.db`` opens it). A SQLite URI given explicitly keeps its artifacts
+beside its database file; any other URI (a tracking server) keeps the server's artifact location.
+
+Every run of ``forscene-bench run`` holds (experiment ``forscene-bench``):
+
+* params: the resolved :class:`benchmark.training.RunConfig`, flattened (``model_kwargs.hidden`` ...);
+* tags: ``dataset.checksum``, ``dataset.format_version``, ``dataset.path``, ``package.version``,
+  ``git.commit`` (``None`` outside a git checkout), ``seed``, ``hardware`` (+ ``hardware.*`` details),
+  ``forscene.model``, ``forscene.profile``, ``forscene.run_dir``;
+* metrics: ``train/loss`` and ``lr`` per epoch, ``val/*`` after each validation, ``test/*`` (every key of
+  :func:`benchmark.evaluate.evaluate`) and ``baseline/*`` (the most-frequent-sequence baseline) at the end;
+* artifacts: ``config.yaml``, ``checkpoints/best.ckpt``, ``predictions/test_predictions.parquet``,
+  ``figures/fig5a_knear.png``, ``figures/fig5b_edit.png``, ``figures/fig6_samples.png``,
+  ``metrics/test_metrics.json``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import platform
+import subprocess
+from pathlib import Path
+
+import pytorch_lightning as pl
+
+EXPERIMENT = "forscene-bench"
+DEFAULT_RUNS_DIR = "runs"
+RESUMABLE = ("RUNNING", "FAILED", "KILLED")  # statuses of runs that did not finish
+
+
+def default_tracking_uri(runs_dir: str | os.PathLike = DEFAULT_RUNS_DIR) -> str:
+    return "sqlite:///" + str((Path(runs_dir) / "mlflow.db").resolve())
+
+
+def resolve_tracking_uri(uri: str | None = None, runs_dir: str | os.PathLike = DEFAULT_RUNS_DIR) -> str:
+    """``uri`` if given, else ``$MLFLOW_TRACKING_URI``, else the runs folder's SQLite store."""
+    return uri or os.environ.get("MLFLOW_TRACKING_URI") or default_tracking_uri(runs_dir)
+
+
+def _artifact_root(uri: str) -> str | None:
+    """Artifacts of a local SQLite store live beside the database; a server decides for itself."""
+    if uri.startswith("sqlite:///"):
+        db = Path(uri[len("sqlite:///"):])
+        return (db.parent.resolve() / "mlartifacts").as_uri()
+    return None
+
+
+def git_commit() -> str | None:
+    """The commit of the checkout this package runs from, or None (not a git repo, or no commit yet)."""
+    root = Path(__file__).resolve().parent.parent
+    try:
+        out = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True,
+                             timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    commit = out.stdout.strip()
+    return commit if out.returncode == 0 and commit else None
+
+
+def hardware() -> dict[str, str]:
+    """A one-line description plus details of the machine a run used."""
+    import torch
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    info = {"hardware.cpu": cpu, "hardware.cpu_count": str(os.cpu_count()),
+            "hardware.torch_threads": str(torch.get_num_threads()), "hardware.platform": platform.platform()}
+    if torch.cuda.is_available():
+        info["hardware.gpu"] = torch.cuda.get_device_name(0)
+        info["hardware"] = f"GPU {info['hardware.gpu']}"
+    else:
+        info["hardware"] = f"CPU {cpu} x{os.cpu_count()} (torch threads {torch.get_num_threads()})"
+    return info
+
+
+class Tracker:
+    """One MLflow run, driven through ``MlflowClient`` (no global mlflow state: tests and runs can coexist)."""
+
+    def __init__(self, uri: str, experiment: str = EXPERIMENT):
+        from mlflow.tracking import MlflowClient
+
+        self.uri = uri
+        self.client = MlflowClient(tracking_uri=uri)
+        exp = self.client.get_experiment_by_name(experiment)
+        if exp is None:
+            self.experiment_id = self.client.create_experiment(experiment, artifact_location=_artifact_root(uri))
+        else:
+            self.experiment_id = exp.experiment_id
+        self.run_id: str | None = None
+
+    # -- runs
+    def start(self, run_name: str | None = None, tags: dict | None = None) -> str:
+        run = self.client.create_run(self.experiment_id, run_name=run_name, tags={k: str(v) for k, v in (tags or {}).items()})
+        self.run_id = run.info.run_id
+        return self.run_id
+
+    def reopen(self, run_id: str) -> str:
+        self.client.update_run(run_id, status="RUNNING")
+        self.run_id = run_id
+        return run_id
+
+    def end(self, status: str = "FINISHED") -> None:
+        if self.run_id is not None:
+            self.client.set_terminated(self.run_id, status=status)
+
+    def find_resumable(self, tags: dict[str, str]) -> list:
+        """Unfinished runs whose tags equal ``tags``, newest first."""
+        query = " and ".join(f"tags.`{k}` = '{v}'" for k, v in tags.items())
+        runs = self.client.search_runs([self.experiment_id], filter_string=query, order_by=["attributes.start_time DESC"],
+                                       max_results=50)
+        return [r for r in runs if r.info.status in RESUMABLE]
+
+    def get_run(self, run_id: str):
+        return self.client.get_run(run_id)
+
+    # -- logging
+    def log_params(self, params: dict) -> None:
+        from mlflow.entities import Param
+
+        items = [Param(k, str(v)) for k, v in params.items()]
+        for i in range(0, len(items), 100):
+            self.client.log_batch(self.run_id, params=items[i:i + 100])
+
+    def set_tags(self, tags: dict) -> None:
+        from mlflow.entities import RunTag
+
+        self.client.log_batch(self.run_id, tags=[RunTag(k, str(v)) for k, v in tags.items()])
+
+    def log_metrics(self, metrics: dict, step: int | None = None) -> None:
+        """Numbers only (ints, floats; NaN kept as NaN); everything else is skipped."""
+        import time
+
+        from mlflow.entities import Metric
+
+        now = int(time.time() * 1000)
+        items = [Metric(k, float(v), now, int(step or 0)) for k, v in metrics.items()
+                 if isinstance(v, (int, float)) and not isinstance(v, bool)]
+        for i in range(0, len(items), 500):
+            self.client.log_batch(self.run_id, metrics=items[i:i + 500])
+
+    def log_artifact(self, path: str | os.PathLike, artifact_path: str | None = None) -> None:
+        self.client.log_artifact(self.run_id, str(path), artifact_path)
+
+    def log_text(self, text: str, artifact_file: str) -> None:
+        self.client.log_text(self.run_id, text, artifact_file)
+
+
+class MlflowCallback(pl.Callback):
+    """Per-epoch training loss and learning rate, and the metrics of every validation, into a :class:`Tracker`."""
+
+    def __init__(self, tracker: Tracker):
+        self.tracker = tracker
+
+    @staticmethod
+    def _numbers(metrics: dict, prefix: str) -> dict[str, float]:
+        out = {}
+        for k, v in metrics.items():
+            if k.startswith(prefix):
+                value = float(v)
+                if math.isfinite(value) or math.isnan(value):
+                    out[k] = value
+        return out
+
+    def on_train_epoch_end(self, trainer, pl_module) -> None:
+        metrics = self._numbers(trainer.callback_metrics, "train/")
+        metrics["epoch"] = trainer.current_epoch
+        if trainer.optimizers:
+            metrics["lr"] = trainer.optimizers[0].param_groups[0]["lr"]
+        self.tracker.log_metrics(metrics, step=trainer.global_step)
+
+    def on_validation_end(self, trainer, pl_module) -> None:  # after the module's epoch-end metrics
+        if trainer.sanity_checking:
+            return
+        metrics = self._numbers(trainer.callback_metrics, "val/")
+        metrics.update(getattr(pl_module, "val_metrics", {}) or {})
+        self.tracker.log_metrics(metrics, step=trainer.global_step)

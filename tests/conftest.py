@@ -1,0 +1,67 @@
+"""Shared fixtures (Lightning-style hygiene): tests write only under tmp paths, never download, and share one
+tiny procedural dataset and one real SQLite MLflow store per session."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+TINY_SCENES = 4  # with seed 0 the first four procedural scenes fall in test, test, train, val
+TINY_SIZE = 64  # px: the smallest input AlexNet's pooling stack accepts is 63
+MIN_TRAIN_PUSHES = 32  # the overfitting test needs this many training pushes
+
+
+@pytest.fixture(scope="session")
+def tiny_dataset(tmp_path_factory) -> Path:
+    """A 4-scene procedural dataset built once per session with ``build_dataset`` (read-only for tests:
+    copy it before corrupting anything; its ``cache/`` folder may be written)."""
+    from benchmark.dataset import BuildConfig, build_dataset
+    from benchmark.sources import ProceduralSource
+
+    out = tmp_path_factory.mktemp("data") / "forscene-tiny"
+    manifest = build_dataset(ProceduralSource(scenes=TINY_SCENES), out, BuildConfig(seed=0), workers=1, progress=False)
+    by_split = manifest["counts"]["pushes_by_split"]
+    assert all(by_split.get(s, 0) > 0 for s in ("train", "val", "test")), f"tiny dataset lacks a split: {by_split}"
+    assert by_split["train"] >= MIN_TRAIN_PUSHES, f"tiny dataset has too few training pushes: {by_split}"
+    return out
+
+
+@pytest.fixture(scope="session")
+def mlflow_store(tmp_path_factory) -> str:
+    """A real SQLite MLflow store in a temporary folder (its tracking URI); artifacts beside it."""
+    folder = tmp_path_factory.mktemp("mlflow")
+    return "sqlite:///" + str(folder / "mlflow.db")
+
+
+@pytest.fixture
+def offline(monkeypatch, tmp_path):
+    """Every weight download fails as it does without a network; TORCH_HOME is an empty tmp folder."""
+    from urllib.error import URLError
+
+    import torch
+    import torchvision
+
+    monkeypatch.setenv("TORCH_HOME", str(tmp_path / "torch_home"))
+
+    def refuse(url, *args, **kwargs):
+        raise URLError(f"offline test: refusing to fetch {url}")
+
+    monkeypatch.setattr(torchvision.models._api, "load_state_dict_from_url", refuse)
+    monkeypatch.setattr(torch.hub, "load_state_dict_from_url", refuse)
+
+
+@pytest.fixture
+def in_tmp(monkeypatch, tmp_path) -> Path:
+    """Run the test in an empty tmp folder (so `runs/` and `data/` defaults land there), no MLflow env."""
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    return tmp_path
+
+
+def tiny_sets(**extra) -> list[str]:
+    """``--set`` overrides for a seconds-long CLI run on the tiny dataset with the tiny model variants."""
+    values = {"input_size": TINY_SIZE, "batch_size": 16, "eval_batch_size": 128, "val_every_n_epochs": 1,
+              "checkpoint_every_n_steps": 2, "model_kwargs.hidden": 32, "model_kwargs.fc_width": 64,
+              "threads": 2, **extra}
+    return [f"{k}={v}" for k, v in values.items()]
