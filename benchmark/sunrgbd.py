@@ -10,10 +10,16 @@ Reading (REFERENCE.md, "SUN RGB-D on disk", is binding):
 * ``image/*.jpg``: the image the models see, stored as is; its size gives the camera size.
 * ``depth/*.png``: 16-bit, rotated right by 3 bits, millimetres, 0 invalid, clamped at 8 m.
 * ``annotation3Dfinal/index.json``: ``objects[i]`` is null (skipped, counted) or ``{name, polygon:[{X, Z, Ymin,
-  Ymax}]}`` in a frame with the camera at the origin and Y down. Object ``i`` gets id ``i + 1``.
+  Ymax}]}`` in a frame with the camera at the origin and Y down. Object ``i`` gets id ``i + 1``. An optional
+  ``"static": true`` (not in SUN RGB-D; our export writes it for static fixtures) marks the object static.
 * ``annotation3Dlayout/index.json``: the object named ``room``: floor polygon (X, Z), ``Ymax`` = floor,
   ``Ymin`` = ceiling. A wall stands on every polygon edge except the two touching *the vertex at the camera*
   (the vertex nearest the camera, if it is within ``camera_vertex_radius`` of it). No room: skipped, 'no layout'.
+* Scene id: the folder's path under the root with '/' replaced by '__' (``kv1__b3dodata__img_0063``).
+* A scene that cannot be used is skipped with a short reason (``missing intrinsics.txt``, ``depth PNG not
+  16-bit``, ``invalid JSON``, ``no layout``, ...) and counted in the build report; a bad object entry (null,
+  a polygon of fewer than 4 points, zero height, ...) is dropped and counted by reason. Annotation JSON that
+  does not parse gets one lenient repair (see :func:`read_json_lenient`) before the scene is skipped.
 
 Frames: a JSON point ``p = (X, Y, Z)`` is ``p_up = (X, Z, -Y)`` in the world (the upright frame: x right,
 y forward, z up; metres) and ``p_cam = E^T p`` in the OpenCV camera, so the camera sits at the world origin
@@ -22,19 +28,22 @@ toolbox's ``project3dPtsTo2d`` does. A box's yaw and half sizes come from the mi
 its polygon's points, so the winding does not matter; the yaw is brought into [-45, 45) degrees.
 
 Support policy (annotated boxes float and overlap; applied by :func:`apply_support`, defaults in
-:class:`SupportConfig`). In this order:
+:class:`SupportConfig`; tested on the real fixture, where it takes every box from "falls or slides while
+settling" to "moves < 2 cm"). In this order:
 
-1. *Walls*: a movable box that crosses a wall's inner face by at most ``wall_snap`` is moved back into the
-   room along the wall's inward normal (the physics walls are solid slabs behind the face; the room's inside
-   is found as :class:`benchmark.physics.Simulator` finds it). A box crossing further is left where it is.
-2. *Floor and stacks*, boxes taken from the lowest bottom up: a box rests on the box below it whose top is
+1. *Floor and stacks*, boxes taken from the lowest bottom up: a box rests on the box below it whose top is
    within ``stack_snap`` under its bottom (or at most ``stack_sink`` above it) and whose footprint holds the
-   box's centre; else on the floor if its bottom is within ``floor_snap`` of ``layout.floor_z``. Its bottom is
-   moved onto that surface and its top stays where the annotator put it (the visible top face keeps its
-   place in the image); when that would leave less than half the annotated height, the whole box moves instead.
-3. *Held in place*: a movable box left with no support (books inside a bookshelf's box, a switch on a
+   box's centre (the nearest such top wins); else on the floor if its bottom is within ``floor_snap`` of
+   ``layout.floor_z`` (above or below). Its bottom is moved onto that surface and its top stays where the
+   annotator put it (the visible top face keeps its place in the image); only when that would leave less
+   than ``min_height_kept`` of the annotated height does the whole box move instead.
+2. *Held in place*: a movable box left with no support (books inside a bookshelf's box, a switch on a
    wall, a projector on an unannotated shelf) is made static. It stays an obstacle where it is annotated but
    is never pushed; without this it would fall through its container while settling.
+3. *Walls*: a movable box that overlaps a wall slab as :class:`benchmark.physics.Simulator` builds it
+   (``wall_thickness`` thick behind the layout segment and reaching ``wall_thickness`` past both its ends; the
+   room's inside found by the Simulator's rule) by at most ``wall_snap`` is moved out along the shortest way (separating axes),
+   carrying the boxes that rest on it. A box overlapping more is left where it is and counted.
 4. *Overlaps*: pairs that still interpenetrate (a chair tucked under a desk, books in their shelf) are left
    to :class:`benchmark.physics.Simulator`, which never lets two boxes collide that overlap by more than
    ``overlap_tolerance`` when the scene is built.

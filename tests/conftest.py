@@ -7,20 +7,21 @@ from pathlib import Path
 
 import pytest
 
-TINY_SCENES = 4  # with seed 0 the first four procedural scenes fall in test, test, train, val
+TINY_SCENES = 5  # with TINY_SEED the first five procedural scenes fall in val, train, test, test, train
+TINY_SEED = 13
 TINY_SIZE = 64  # px: the smallest input AlexNet's pooling stack accepts is 63
 MIN_TRAIN_PUSHES = 32  # the overfitting test needs this many training pushes
 
 
 @pytest.fixture(scope="session")
 def tiny_dataset(tmp_path_factory) -> Path:
-    """A 4-scene procedural dataset built once per session with ``build_dataset`` (read-only for tests:
+    """A 5-scene procedural dataset built once per session with ``build_dataset`` (read-only for tests:
     copy it before corrupting anything; its ``cache/`` folder may be written)."""
     from benchmark.dataset import BuildConfig, build_dataset
     from benchmark.sources import ProceduralSource
 
     out = tmp_path_factory.mktemp("data") / "forscene-tiny"
-    manifest = build_dataset(ProceduralSource(scenes=TINY_SCENES), out, BuildConfig(seed=0), workers=1, progress=False)
+    manifest = build_dataset(ProceduralSource(scenes=TINY_SCENES), out, BuildConfig(seed=TINY_SEED), workers=1, progress=False)
     by_split = manifest["counts"]["pushes_by_split"]
     assert all(by_split.get(s, 0) > 0 for s in ("train", "val", "test")), f"tiny dataset lacks a split: {by_split}"
     assert by_split["train"] >= MIN_TRAIN_PUSHES, f"tiny dataset has too few training pushes: {by_split}"

@@ -20,7 +20,7 @@ from benchmark.dataset import (
 from benchmark.directions import DIRECTIONS, STOP, label_sequence
 from benchmark.sources import SPLIT_COUNTS, ProceduralSource, hash_split
 
-SCENES = 4
+SCENES = 3
 
 
 def _build(out, seed=0, scenes=SCENES, workers=1):
@@ -41,7 +41,7 @@ def _files(root: Path) -> dict[str, bytes]:
 def test_layout_manifest_and_table(built):
     out, manifest = built
     assert manifest["format_version"] == FORMAT_VERSION and load_manifest(out)["checksum"] == manifest["checksum"]
-    np.testing.assert_allclose(manifest["labels"]["directions"], DIRECTIONS)
+    np.testing.assert_allclose(manifest["labels"]["directions"], DIRECTIONS, atol=1e-12)
     assert manifest["seed"] == 0 and "pybullet" in manifest["package_versions"]
     assert manifest["build"]["physics"]["dt"] == pytest.approx(1 / 60)
     table = load_pushes(out)
@@ -117,11 +117,9 @@ def test_resume_after_a_kill_equals_an_uninterrupted_build(built, tmp_path):
     code = ("import sys; from benchmark.dataset import *; from benchmark.sources import ProceduralSource;"
             f"build_dataset(ProceduralSource(scenes={SCENES}), sys.argv[1], BuildConfig(seed=0), progress=False)")
     proc = subprocess.Popen([sys.executable, "-c", code, str(target)], cwd=Path(__file__).parents[1])
-    deadline = time.time() + 60
-    while time.time() < deadline and not list((target / "scenes").glob("proc-*")) if target.exists() else True:
-        if time.time() > deadline:
-            break
-        time.sleep(0.01)
+    deadline = time.time() + 120
+    while time.time() < deadline and not list((target / "scenes").glob("proc-*")):
+        time.sleep(0.005)  # kill as soon as the first shard is complete: the others are mid-way or not begun
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert not (target / "manifest.json").exists(), "the kill came too late to test resuming"

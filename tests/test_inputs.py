@@ -1,0 +1,177 @@
+"""The input cache, the data module and the on-the-fly force images and masks (tiny dataset, 64 px)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from benchmark.dataset import DatasetError, labels_of, load_manifest, load_pushes
+from benchmark.directions import NUM_CLASSES, SEQUENCE_LENGTH, STOP
+from benchmark.force_image import azimuth_from_colour, box_masks, force_images, rgb_to_hsv
+from benchmark.inputs import (
+    IMAGENET_MEAN,
+    IMAGENET_STD,
+    ForSceneDataModule,
+    InputCache,
+    InputConfig,
+    class_weights,
+    make_model_inputs,
+)
+
+SIZE = (64, 64)
+
+
+@pytest.fixture(scope="module")
+def dm(tiny_dataset):
+    dm = ForSceneDataModule(tiny_dataset, InputConfig(size=SIZE, depth=True, batch_size=8, eval_batch_size=16))
+    dm.prepare_data()
+    dm.setup("fit")
+    return dm
+
+
+def test_cache_is_built_once_and_records_the_checksum(tiny_dataset, dm):
+    path = tiny_dataset / "cache" / "64x64"
+    index = json.loads((path / "index.json").read_text())
+    assert index["dataset_checksum"] == load_manifest(tiny_dataset)["checksum"]
+    assert index["size"] == [64, 64]
+    table = load_pushes(tiny_dataset)
+    assert sorted(index["images"]) == sorted(table["rgb_path"].unique())
+    mtime = (path / "rgb.npy").stat().st_mtime_ns
+    cache = InputCache(tiny_dataset, SIZE).ensure()
+    assert (path / "rgb.npy").stat().st_mtime_ns == mtime  # current: not rebuilt
+    assert cache.rgb.shape == (len(index["images"]), 64, 64, 3) and cache.rgb.dtype == np.uint8
+    assert cache.depth.shape == (len(index["images"]), 64, 64) and cache.depth.dtype == np.uint16
+    assert isinstance(cache.rgb, np.memmap)
+    assert not list((tiny_dataset / "cache").glob(".tmp-*"))  # built in a tmp folder, renamed into place
+
+
+def test_cache_holds_the_resized_images(tiny_dataset, dm):
+    cache = InputCache(tiny_dataset, SIZE).ensure()
+    name = next(iter(cache.image_index))
+    rgb = cv2.cvtColor(cv2.imread(str(tiny_dataset / name)), cv2.COLOR_BGR2RGB)
+    np.testing.assert_array_equal(cache.rgb[cache.image_index[name]], cv2.resize(rgb, (64, 64), interpolation=cv2.INTER_AREA))
+    depth = cv2.imread(str(tiny_dataset / name.replace("rgb.png", "depth.png")), cv2.IMREAD_UNCHANGED)
+    np.testing.assert_array_equal(cache.depth[cache.image_index[name]],
+                                  cv2.resize(depth, (64, 64), interpolation=cv2.INTER_NEAREST))
+
+
+def test_stale_cache_is_rebuilt(tiny_dataset, tmp_path):
+    root = tmp_path / "cache"
+    cache = InputCache(tiny_dataset, (32, 48), root=root).ensure()
+    index_path = cache.path / "index.json"
+    index = json.loads(index_path.read_text())
+    index["dataset_checksum"] = "something-else"
+    index_path.write_text(json.dumps(index))
+    assert not InputCache(tiny_dataset, (32, 48), root=root).is_current(load_manifest(tiny_dataset)["checksum"])
+    rebuilt = InputCache(tiny_dataset, (32, 48), root=root).ensure()
+    assert json.loads(index_path.read_text())["dataset_checksum"] == load_manifest(tiny_dataset)["checksum"]
+    assert rebuilt.rgb.shape[1:] == (32, 48, 3)
+    assert sorted(p.name for p in root.iterdir()) == ["32x48"]  # no tmp or old folders left
+
+
+def test_corrupt_image_names_the_file(tiny_dataset, tmp_path):
+    copy = tmp_path / "data"
+    shutil.copytree(tiny_dataset, copy, ignore=shutil.ignore_patterns("cache"))
+    victim = load_pushes(copy)["rgb_path"].iloc[0]
+    (copy / victim).write_bytes(b"\x89PNG\r\n\x1a\n this is not an image")
+    with pytest.raises(DatasetError, match=victim.replace("/", ".")) as err:
+        InputCache(copy, SIZE).ensure()
+    assert "cannot decode" in str(err.value)
+    assert not (copy / "cache" / "64x64").exists()  # nothing half-built left in place
+
+
+def test_batches_have_the_model_contract(dm):
+    raw = next(iter(dm.train_dataloader()))
+    assert raw["rgb"].shape == (8, 64, 64, 3) and raw["rgb"].dtype == torch.uint8
+    batch = dm.on_after_batch_transfer(raw, 0)
+    assert batch["image"].shape == (8, 5, 64, 64) and batch["image"].dtype == torch.float32
+    assert batch["force_image"].shape == (8, 3, 64, 64)
+    assert batch["labels"].shape == (8, SEQUENCE_LENGTH) and batch["labels"].dtype == torch.int64
+    assert ((batch["labels"] >= 0) & (batch["labels"] < NUM_CLASSES)).all()
+    rows = batch["row"].numpy()
+    split = dm.splits["train"]
+    np.testing.assert_array_equal(batch["labels"].numpy(), labels_of(split.table.iloc[rows]))
+    # RGB channels: the cached image, ImageNet-normalised
+    rgb = raw["rgb"].permute(0, 3, 1, 2).float() / 255.0
+    mean, std = torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), torch.tensor(IMAGENET_STD).view(1, 3, 1, 1)
+    torch.testing.assert_close(batch["image"][:, :3], (rgb - mean) / std)
+    # depth channel: (d / 8 m - 0.5) / 0.25
+    d = raw["depth"].float() / 1000.0
+    torch.testing.assert_close(batch["image"][:, 4], (d.clamp(0, 8) / 8 - 0.5) / 0.25)
+
+
+def test_masks_and_force_images_match_the_numpy_reference(dm):
+    split = dm.splits["val"]
+    raw = split.__getitems__(list(range(min(6, len(split)))))
+    batch = make_model_inputs(raw, depth=False)
+    assert batch["image"].shape[1] == 4
+    t = split.table.iloc[: len(raw["row"])]
+    src = (int(t.image_height.iloc[0]), int(t.image_width.iloc[0]))
+    mask = box_masks(t[["box_x0", "box_y0", "box_x1", "box_y1"]].to_numpy(), src, SIZE)
+    np.testing.assert_allclose(batch["image"][:, 3:4].numpy(), mask, atol=1e-5)
+    force = force_images(t.impact_u, t.impact_v, t.azimuth_deg, t.level, t.n_levels, src, SIZE)
+    np.testing.assert_allclose(batch["force_image"].numpy(), force, atol=1e-5)
+
+
+def test_force_blob_sits_at_the_impact_pixel_and_encodes_the_force(dm):
+    split = dm.splits["test"]
+    raw = split.__getitems__(list(range(min(16, len(split)))))
+    force = make_model_inputs(raw, depth=False)["force_image"].numpy()  # (B, 3, 64, 64)
+    t = split.table.iloc[: len(force)]
+    for f, (_, r) in zip(force, t.iterrows()):
+        value = f.max(axis=0)  # HSV value channel = the blob
+        y, x = np.unravel_index(np.argmax(value), value.shape)
+        cx = (r.impact_u + 0.5) * 64 / r.image_width - 0.5
+        cy = (r.impact_v + 0.5) * 64 / r.image_height - 0.5
+        assert abs(x - cx) <= 0.5 + 1e-6 and abs(y - cy) <= 0.5 + 1e-6
+        _, sat, _ = rgb_to_hsv(f[:, y, x] / value[y, x])
+        assert sat == pytest.approx(r.level / r.n_levels, abs=1e-4)
+        diff = (azimuth_from_colour(f[:, y, x] / value[y, x]) - r.azimuth_deg + 180) % 360 - 180
+        assert abs(diff) < 0.05
+
+
+def test_loader_is_deterministic_and_covers_the_split(tiny_dataset):
+    def rows(seed):
+        dm = ForSceneDataModule(tiny_dataset, InputConfig(size=SIZE, batch_size=8, seed=seed))
+        dm.setup("fit")
+        return torch.cat([b["row"] for b in dm.train_dataloader()]).tolist(), len(dm.splits["train"])
+
+    a, n = rows(0)
+    assert a == rows(0)[0] and a != rows(1)[0]
+    assert len(a) == (n // 8) * 8 and len(set(a)) == len(a)  # one epoch, last partial batch dropped
+    dm = ForSceneDataModule(tiny_dataset, InputConfig(size=SIZE, eval_batch_size=7))
+    dm.setup("test")
+    assert sorted(torch.cat([b["row"] for b in dm.test_dataloader()]).tolist()) == list(range(len(dm.splits["test"])))
+
+
+def test_class_weights_are_inverse_frequencies():
+    labels = np.full((4, SEQUENCE_LENGTH), STOP)
+    labels[:, 0] = [2, 2, 2, 5]  # step 0: class 2 three times, class 5 once
+    q = class_weights(labels)
+    assert q.shape == (SEQUENCE_LENGTH, NUM_CLASSES)
+    # inverse frequencies 4/3 and 4, scaled so the mean weight over the 4 sequences is 1
+    z = (3 * 4 / 3 + 4) / 4
+    assert q[0, 2] == pytest.approx(4 / 3 / z) and q[0, 5] == pytest.approx(4 / z)
+    assert q[0, 5] / q[0, 2] == pytest.approx(3.0)
+    assert q[0, 0] == pytest.approx(q[0, 5])  # unseen at step 0: the largest seen weight
+    assert np.allclose(q[1:, STOP], 1.0)  # only stop seen at steps 1..5
+    assert np.allclose(q[1:, :STOP], 1.0)
+    mean_weight = np.mean([q[t, labels[:, t]].mean() for t in range(SEQUENCE_LENGTH)])
+    assert mean_weight == pytest.approx(1.0)
+    flat = class_weights(labels, power=0.0)
+    assert np.allclose(flat, 1.0)
+
+
+def test_empty_split_is_a_clear_error(tiny_dataset, tmp_path):
+    copy = tmp_path / "data"
+    shutil.copytree(tiny_dataset, copy, ignore=shutil.ignore_patterns("cache"))
+    table = load_pushes(copy)
+    table[table["split"] != "val"].to_parquet(copy / "pushes.parquet", index=False)
+    dm = ForSceneDataModule(copy, InputConfig(size=SIZE))
+    with pytest.raises(DatasetError, match="val split has no pushes"):
+        dm.setup("fit")
