@@ -49,10 +49,14 @@ def parse_vector(text: str, n: int, name: str) -> list[float]:
 def cmd_data_build(args) -> int:
     from .dataset import BuildConfig, build_dataset
 
+    if args.scenes is not None and args.scenes < 1:
+        raise UserError(f"--scenes: must be a positive integer, got {args.scenes}")
+    args.out = args.out or f"data/forscene-{args.source}"
+
     if args.source == "procedural":
         from .sources import ProceduralSource
 
-        source = ProceduralSource(scenes=args.scenes)
+        source = ProceduralSource(scenes=200 if args.scenes is None else args.scenes)
     elif args.source == "sunrgbd":
         if args.root is None:
             raise UserError("--source sunrgbd needs --root PATH (the SUN RGB-D folder)")
@@ -134,10 +138,11 @@ def build_parser() -> argparse.ArgumentParser:
     dsub = data.add_subparsers(dest="data_command", required=True)
     b = dsub.add_parser("build", help="build (or resume) a dataset")
     b.add_argument("--source", choices=["procedural", "sunrgbd"], default="procedural")
-    b.add_argument("--scenes", type=int, default=200, help="procedural: number of scenes; sunrgbd: at most this many")
+    b.add_argument("--scenes", type=int, default=None,
+                   help="procedural: number of scenes (default 200); sunrgbd: at most this many (default all)")
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--workers", type=int, default=2)
-    b.add_argument("--out", default="data/forscene-procedural")
+    b.add_argument("--out", default=None, help="dataset folder (default data/forscene-<source>)")
     b.add_argument("--root", default=None, help="sunrgbd: the SUN RGB-D root folder")
     b.add_argument("--split-file", default=None, help="sunrgbd: allsplit.mat (default: look under the root)")
     b.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -264,10 +264,51 @@ def _polygon(W: float, D: float, corner: int | None, nx: float, ny: float) -> li
     return [(0, 0), (W, 0), (W, D), (nx, D), (nx, D - ny), (0, D - ny)]
 
 
+class _Draws:
+    """Random draws from the caller's generator, taken in blocks (numpy's per-call cost would dominate)."""
+
+    def __init__(self, rng: np.random.Generator, block: int = 512):
+        self.rng, self.block = rng, block
+        self.buf: list[float] = []
+        self.i = 0
+
+    def random(self) -> float:
+        if self.i >= len(self.buf):
+            self.buf, self.i = self.rng.random(self.block).tolist(), 0
+        self.i += 1
+        return self.buf[self.i - 1]
+
+    def uniform(self, lo_hi) -> float:
+        return lo_hi[0] + (lo_hi[1] - lo_hi[0]) * self.random()
+
+    def integers(self, lo: int, hi: int) -> int:
+        """Uniform in lo..hi-1."""
+        return min(lo + int((hi - lo) * self.random()), hi - 1)
+
+    def choice(self, weights: dict[str, float], exclude=()) -> str | None:
+        names = [n for n in weights if n not in exclude]
+        if not names:
+            return None
+        x = self.random() * sum(weights[n] for n in names)
+        for n in names:
+            x -= weights[n]
+            if x < 0:
+                return n
+        return names[-1]
+
+    def poisson(self, lam: float) -> int:
+        """Knuth's method (lam is small here)."""
+        limit, k, prod = math.exp(-lam), 0, self.random()
+        while prod > limit:
+            k += 1
+            prod *= self.random()
+        return k
+
+
 class _Builder:
     """Places one room's boxes in the room frame."""
 
-    def __init__(self, rng: np.random.Generator, cfg: ProceduralConfig, room: _Room, camera_xy, ceiling: float):
+    def __init__(self, rng: _Draws, cfg: ProceduralConfig, room: _Room, camera_xy, ceiling: float):
         self.rng, self.cfg, self.room = rng, cfg, room
         self.cam = _Rect(camera_xy[0], camera_xy[1], 0.0, 1e-3, 1e-3, 10.0, 0.0, "camera")
         self.ceiling = ceiling
@@ -276,19 +317,14 @@ class _Builder:
 
     # ---- sampling helpers ----
     def uniform(self, lo_hi) -> float:
-        return float(self.rng.uniform(lo_hi[0], lo_hi[1]))
+        return self.rng.uniform(lo_hi)
 
     def choice(self, weights: dict[str, float], exclude=()) -> str | None:
-        names = [n for n in weights if n not in exclude]
-        if not names:
-            return None
-        w = np.array([weights[n] for n in names])
-        return names[int(self.rng.choice(len(names), p=w / w.sum()))]
+        return self.rng.choice(weights, exclude)
 
     def size(self, category: str) -> tuple[float, float, float]:
-        j = self.cfg.size_jitter
-        f = self.rng.uniform(1 - j, 1 + j, size=3)
-        hx, hy, hz = (float(v) for v in np.asarray(SIZE_PRIORS[category]) * f)
+        j = (1 - self.cfg.size_jitter, 1 + self.cfg.size_jitter)
+        hx, hy, hz = (h * self.rng.uniform(j) for h in SIZE_PRIORS[category])
         if category == "column":
             hz = self.ceiling / 2
         return hx, hy, hz
@@ -398,7 +434,7 @@ class _Builder:
             if menu is None or sup.zmax > cfg.max_support_top:
                 continue
             area = 4 * sup.hx * sup.hy
-            k = min(int(rng.poisson(cfg.small_per_m2 * area)), cfg.max_small_per_support)
+            k = min(rng.poisson(cfg.small_per_m2 * area), cfg.max_small_per_support)
             if sup.category in ("bed", "sofa"):
                 k = max(k, 1)
             for _ in range(k):
@@ -422,7 +458,7 @@ class _Builder:
             if rng.random() < cfg.near_edge_prob:
                 gap = min(self.uniform(cfg.near_edge_gap), mx, my)
                 # an edge a push can send it over: front or sides, or any edge of a free-standing supporter
-                edge = int(rng.integers(0, 3 if against_wall else 4))
+                edge = rng.integers(0, 3 if against_wall else 4)
                 if edge == 0:
                     ly = my - gap
                 elif edge == 1:
@@ -443,14 +479,15 @@ class _Builder:
 def generate_scene(scene_id: str, rng: np.random.Generator, config: ProceduralConfig = ProceduralConfig()) -> Scene:
     """One procedural furnished room with its camera. ``rng`` is required; the same seed gives the same scene."""
     cfg = config
-    u = lambda lo_hi: float(rng.uniform(lo_hi[0], lo_hi[1]))  # noqa: E731
+    draws = _Draws(rng)
+    u = draws.uniform
 
     # ---- the room, in the room frame: [0, W] x [0, D], camera near the wall y = 0 ----
     W, D = u(cfg.room_width), u(cfg.room_depth)
     ceiling = u(cfg.ceiling_height)
     corner, nx, ny, notch = None, 0.0, 0.0, None
-    if rng.random() < cfg.l_shape_prob:
-        corner = int(rng.integers(0, 4))
+    if draws.random() < cfg.l_shape_prob:
+        corner = draws.integers(0, 4)
         nx, ny = W * u(cfg.l_cut_fraction), D * u(cfg.l_cut_fraction)
         ncx = nx / 2 if corner in (0, 3) else W - nx / 2
         ncy = ny / 2 if corner in (0, 1) else D - ny / 2
@@ -466,7 +503,7 @@ def generate_scene(scene_id: str, rng: np.random.Generator, config: ProceduralCo
     cam_h = u(cfg.camera_height)
     pitch = u(cfg.camera_pitch_deg)
 
-    builder = _Builder(rng, cfg, room, (cam_x, cam_y), ceiling)
+    builder = _Builder(draws, cfg, room, (cam_x, cam_y), ceiling)
     walls = [(poly[i], poly[(i + 1) % len(poly)]) for i in range(len(poly))]
     back = next(i for i, (a, b) in enumerate(walls) if a[1] == 0 and b[1] == 0)
     # furnish the far walls first (they are in view), then the side walls
@@ -474,7 +511,7 @@ def generate_scene(scene_id: str, rng: np.random.Generator, config: ProceduralCo
                    key=lambda i: -(walls[i][0][1] + walls[i][1][1]))
     for i in order:
         builder.line_wall(i, *walls[i])
-    for _ in range(int(rng.integers(cfg.n_free[0], cfg.n_free[1] + 1))):
+    for _ in range(draws.integers(cfg.n_free[0], cfg.n_free[1] + 1)):
         builder.place_free((cam_x, cam_y), heading)
     builder.furnish_tops()
 

@@ -60,6 +60,8 @@ class RenderConfig:
     wall_thickness: float = 0.1  # walls are boxes this thick, outside the floor polygon, metres
     ceiling: bool = True  # close the room with a ceiling at layout.ceiling_z (not with shadows: it would shade all)
     open_floor_half_size: float = 15.0  # a scene without a layout stands on a square floor this big, metres
+    reset_every: int = 100  # pictures between resets of the pybullet world: removed bodies leave their visual
+    #                         shapes behind (~30 KB a picture); a reset frees them (~10 ms, textures reloaded)
 
 
 @dataclass
@@ -163,10 +165,21 @@ class Renderer:
 
         self._cv2 = cv2
         for name, img in _textures(config.texture_size).items():
-            path = os.path.join(self._tmpdir, f"{name}.png")
-            cv2.imwrite(path, img)
-            self._texture_ids[name] = p.loadTexture(path, physicsClientId=self.client)
+            cv2.imwrite(os.path.join(self._tmpdir, f"{name}.png"), img)
+        self._load_textures()
+        self._loads = 0  # scenes loaded since the last reset
         self._closed = False
+
+    def _load_textures(self) -> None:
+        for name in sorted(os.listdir(self._tmpdir)):
+            self._texture_ids[name[:-4]] = self._p.loadTexture(os.path.join(self._tmpdir, name),
+                                                               physicsClientId=self.client)
+
+    def _reset_if_due(self) -> None:
+        if self._loads >= max(self.config.reset_every, 1):
+            self._p.resetSimulation(physicsClientId=self.client)
+            self._load_textures()
+            self._loads = 0
 
     # ---- lifecycle ----
     def close(self) -> None:
@@ -196,6 +209,8 @@ class Renderer:
         table (indexed by ``segmentation >> 24``, i.e. link index + 1; entry 255 = background) and the
         lighting arguments for getCameraImage."""
         cfg = self.config
+        self._reset_if_due()
+        self._loads += 1
         u = lambda lo, hi: float(rng.uniform(lo, hi))  # noqa: E731
         boxes: list[tuple] = []  # (centre, half extents, yaw, rgba, texture or None, object id)
 

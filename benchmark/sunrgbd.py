@@ -42,8 +42,8 @@ settling" to "moves < 2 cm"). In this order:
    is never pushed; without this it would fall through its container while settling.
 3. *Walls*: a movable box that overlaps a wall slab as :class:`benchmark.physics.Simulator` builds it
    (``wall_thickness`` thick behind the layout segment and reaching ``wall_thickness`` past both its ends; the
-   room's inside found by the Simulator's rule) by at most ``wall_snap`` is moved out along the shortest way (separating axes),
-   carrying the boxes that rest on it. A box overlapping more is left where it is and counted.
+   room's inside found by the Simulator's rule) by at most ``wall_snap`` is moved out along the shortest way
+   (separating axes), carrying the boxes that rest on it. A box overlapping more is left where it is and counted.
 4. *Overlaps*: pairs that still interpenetrate (a chair tucked under a desk, books in their shelf) are left
    to :class:`benchmark.physics.Simulator`, which never lets two boxes collide that overlap by more than
    ``overlap_tolerance`` when the scene is built.
@@ -454,7 +454,9 @@ def box_instances(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
 
 # ---- one scene folder ----------------------------------------------------------------------------------------
 def is_scene_folder(folder: Path) -> bool:
-    return (folder / "image").is_dir() or ((folder / "intrinsics.txt").is_file() and (folder / "annotation3Dfinal").is_dir())
+    if (folder / "image").is_dir():
+        return True
+    return (folder / "intrinsics.txt").is_file() and (folder / "annotation3Dfinal").is_dir()
 
 
 def find_scene_folders(root: str | os.PathLike) -> list[Path]:
@@ -553,8 +555,8 @@ def read_scene(folder: str | os.PathLike, scene_id: str | None = None,
     lay, fixed = read_json_lenient(lay_path)
     if fixed:
         repaired.append(str(lay_path))
-    rooms = [o for o in (lay.get("objects") or []) if isinstance(o, dict) and str(o.get("name", "")).strip().lower() == "room"] \
-        if isinstance(lay, dict) else []
+    entries = (lay.get("objects") or []) if isinstance(lay, dict) else []
+    rooms = [o for o in entries if isinstance(o, dict) and str(o.get("name", "")).strip().lower() == "room"]
     if not rooms:
         raise SkipScene("no layout", f"{lay_path}: no object named 'room'")
     layout = layout_from_room(rooms[0], camera.position[:2], (support or SupportConfig()).camera_vertex_radius,
@@ -767,7 +769,7 @@ class SunRgbdSource:
         folders = self._found
         ok: dict[str, Path] = {}
         skipped: list[dict] = []
-        reasons, dropped, categories, pushable, support, types = Counter(), Counter(), Counter(), Counter(), Counter(), Counter()
+        reasons, dropped, categories, pushable, support, types = (Counter() for _ in range(6))
         repaired: list[str] = []
         split_counts, unlisted = Counter(), 0
         examined = 0
@@ -972,7 +974,8 @@ def export_scene(scene: Scene, rgb: np.ndarray, depth: np.ndarray, root: str | o
         (tmp / "depth" / f"{scene.scene_id}.png").write_bytes(png.tobytes())
         (tmp / "intrinsics.txt").write_text("\n".join(" ".join(f"{v:.9f}" for v in row) for row in cam.K) + "\n")
         ext = np.concatenate([E, np.zeros((3, 1))], axis=1)
-        (tmp / "extrinsics" / EXPORT_EXTRINSICS).write_text("\n".join(" ".join(f"{v:.12f}" for v in row) for row in ext) + "\n")
+        (tmp / "extrinsics" / EXPORT_EXTRINSICS).write_text(
+            "\n".join(" ".join(f"{v:.12f}" for v in row) for row in ext) + "\n")
         (tmp / "annotation3Dfinal" / "index.json").write_text(json.dumps(ann3d, indent=1))
         (tmp / "annotation3Dlayout" / "index.json").write_text(json.dumps(layout3d, indent=1))
         (tmp / "annotation2Dfinal" / "index.json").write_text(json.dumps(ann2d))

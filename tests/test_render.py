@@ -146,6 +146,17 @@ def test_two_renderers_in_one_process(renderer):
     renderer.render(s, np.random.default_rng(0))  # the first renderer still works after the other closed
 
 
+def test_world_resets_do_not_change_pictures(renderer):
+    from benchmark.render import RenderConfig
+
+    s = generate_scene("t", np.random.default_rng(4))
+    with Renderer(RenderConfig(reset_every=1)) as other:
+        other.render(generate_scene("u", np.random.default_rng(5)), np.random.default_rng(0))
+        a = other.render(s, np.random.default_rng(3))  # rendered right after a reset
+    b = renderer.render(s, np.random.default_rng(3))
+    assert a.rgb.tobytes() == b.rgb.tobytes() and a.instances.tobytes() == b.instances.tobytes()
+
+
 def test_projection_matches_instance_mask(renderer):
     """A lone box: its mask is the convex hull of its projected corners (Camera.project), to within a pixel."""
     s = one_box_scene()
@@ -212,9 +223,14 @@ def test_floor_depth_is_metric(renderer):
 
 def test_depth_and_instances_match_ray_casting(renderer):
     """Furnished rooms: rendered depth and ids agree with closed-form ray casting away from edges."""
-    for seed in (0, 2, 3):  # an L-shaped room, an L with shadows (no ceiling), a rectangle with shadows
+    covered = set()  # (L-shaped room, shadows on): without shadows the room has a ceiling
+    for seed in range(40):
         s = generate_scene(f"r{seed}", np.random.default_rng(seed))
         res = renderer.render(s, np.random.default_rng(seed))
+        kind = (len(s.layout.floor) == 6, bool(res.light["shadow"]))
+        if kind in covered:
+            continue
+        covered.add(kind)
         cam = s.camera
         vv, uu = np.mgrid[2:cam.height - 2:3, 2:cam.width - 2:3]
         depth, ids = ray_cast(s, uu.ravel() + 0.5, vv.ravel() + 0.5, ceiling=not res.light["shadow"])
@@ -222,9 +238,12 @@ def test_depth_and_instances_match_ray_casting(renderer):
         assert keep.mean() > 0.8
         got_depth = res.depth[vv, uu].ravel()[keep]
         got_ids = res.instances[vv, uu].ravel()[keep]
-        assert np.array_equal(got_ids, ids[keep])
+        assert np.array_equal(got_ids, ids[keep]), (seed, kind)
         err = np.abs(got_depth - depth[keep])
-        assert err.max() < 0.01, np.percentile(err, [50, 99, 100])
+        assert err.max() < 0.01, (seed, kind, np.percentile(err, [50, 99, 100]))
+        if len(covered) == 4:
+            break
+    assert len(covered) == 4
 
 
 def test_many_objects(renderer):

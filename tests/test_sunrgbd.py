@@ -315,7 +315,8 @@ def test_export_round_trip(procedural_root):
         for name in ("intrinsics.txt", "scene.txt", "annotation3Dfinal/index.json", "annotation3Dlayout/index.json",
                      "annotation2Dfinal/index.json"):
             assert (folder / name).is_file(), name
-        assert len(list((folder / "image").glob("*.jpg"))) == 1 and len(list((folder / "extrinsics").glob("*.txt"))) == 1
+        assert len(list((folder / "image").glob("*.jpg"))) == 1
+        assert len(list((folder / "extrinsics").glob("*.txt"))) == 1
         a, c = im.scene, im.scene.camera.position
         b = read_scene(folder, support=None).scene
         assert (b.camera.width, b.camera.height) == (a.camera.width, a.camera.height)
@@ -347,7 +348,8 @@ def test_export_round_trip(procedural_root):
 def test_export_open_side_becomes_a_camera_vertex(procedural_root, tmp_path):
     _, images, _ = procedural_root
     scene = images[0].scene
-    back_wall = min(range(len(scene.layout.walls)), key=lambda i: scene.layout.walls[i][:, 1].mean())  # behind the camera
+    walls = scene.layout.walls
+    back_wall = min(range(len(walls)), key=lambda i: walls[i][:, 1].mean())  # the one behind the camera
     scene = type(scene)(**{**scene.__dict__})
     scene.layout = type(scene.layout)(scene.layout.floor_z, scene.layout.ceiling_z, scene.layout.floor,
                                       [w for i, w in enumerate(scene.layout.walls) if i != back_wall])
@@ -495,7 +497,8 @@ def test_build_dataset_from_a_sunrgbd_root(tmp_path, procedural_root):
     manifest = build_dataset(source, out, BuildConfig(seed=0), workers=1, progress=False)
     rep = manifest["build_report"]
     assert manifest["source"] == "sunrgbd" and manifest["counts"]["scenes"] == 2
-    assert rep["scenes_found"] == 3 and rep["scenes_read"] == 2 and rep["skipped_by_reason"] == {"missing intrinsics.txt": 1}
+    assert rep["scenes_found"] == 3 and rep["scenes_read"] == 2
+    assert rep["skipped_by_reason"] == {"missing intrinsics.txt": 1}
     assert rep["objects_by_category"]["books"] >= 2 and rep["split"]["not_in_split_file"] == 1
     assert "official allsplit.mat" in manifest["conventions"]["split"]
     table = load_pushes(out)

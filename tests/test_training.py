@@ -1,0 +1,167 @@
+"""The recipe: profiles and config resolution, the paper's loss, fast_dev_run of every registered model on the
+tiny dataset, and the pipeline learning (overfitting 32 training pushes)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from baselines.registry import list_models
+from benchmark.cli_errors import ConfigError
+from benchmark.directions import NUM_CLASSES, SEQUENCE_LENGTH, STOP
+from benchmark.inputs import ForSceneDataModule, InputConfig, make_model_inputs
+from benchmark.training import (
+    RunConfig,
+    build_trainer,
+    flat_params,
+    make_recipe,
+    needs_depth,
+    resolve_config,
+    set_determinism,
+    weighted_sequence_loss,
+)
+from conftest import TINY_SIZE
+
+TINY_KWARGS = {"hidden": 32, "fc_width": 64}
+
+
+def tiny_config(model: str, **kw) -> RunConfig:
+    values = dict(input_size=TINY_SIZE, batch_size=8, eval_batch_size=64, max_steps=2, threads=2,
+                  model_kwargs=dict(TINY_KWARGS))
+    values.update(kw)
+    return RunConfig.from_dict({"model": model, **values})
+
+
+def data_module(dataset, config: RunConfig, **kw) -> ForSceneDataModule:
+    dm = ForSceneDataModule(dataset, InputConfig(size=config.size, depth=needs_depth(config.model),
+                                                 batch_size=config.batch_size, eval_batch_size=config.eval_batch_size,
+                                                 seed=config.seed, **kw))
+    dm.prepare_data()
+    dm.setup("fit")
+    return dm
+
+
+# ------------------------------------------------------------------------------------------- profiles
+
+
+def test_quick_profile_is_the_cpu_default():
+    c = resolve_config("resnet_depth")
+    assert c.profile == "quick" and c.pretrained == "none"
+    assert max(c.size) <= 96 and c.max_steps <= 2000
+    assert c.model_kwargs  # a narrowed network (documented in configs/quick.yaml)
+
+
+@pytest.mark.parametrize("model, size, batch, steps", [("alexnet", 227, 128, 15000), ("alexnet_depth", 227, 128, 15000),
+                                                       ("resnet", 224, 96, 35000), ("resnet_depth", 224, 96, 35000)])
+def test_paper_profile_is_the_papers_recipe(model, size, batch, steps):
+    c = resolve_config(model, "paper")
+    assert (c.input_size, c.batch_size, c.max_steps) == (size, batch, steps)
+    assert (c.optimizer, c.lr, c.lr_final, c.pretrained) == ("sgd", 1e-2, 1e-4, "imagenet")
+    assert c.class_weight_power == 1.0 and c.model_kwargs == {}  # full-size network, inverse frequency
+
+
+def test_overrides_win_in_order(tmp_path):
+    c = resolve_config("alexnet", "paper", {"seed": 7, "max_steps": 10, "pretrained": None},
+                       ["batch_size=4", "model_kwargs.hidden=12", "input_size=[64, 80]", "gradient_clip=1"])
+    assert (c.seed, c.max_steps, c.batch_size, c.pretrained) == (7, 10, 4, "imagenet")
+    assert c.model_kwargs == {"hidden": 12} and c.size == (64, 80) and c.gradient_clip == 1.0
+    assert flat_params(c)["model_kwargs.hidden"] == "12"
+    profile = tmp_path / "mine.yaml"
+    profile.write_text("defaults:\n  lr: 0.5\nmodels:\n  'alex*':\n    lr: 0.25\n")
+    assert resolve_config("alexnet", str(profile)).lr == 0.25
+    assert resolve_config("resnet", str(profile)).lr == 0.5
+
+
+@pytest.mark.parametrize("sets, match", [(["nonsense=1"], "unknown config key 'nonsense'"),
+                                         (["batch_size=many"], "batch_size must be an integer"),
+                                         (["max_steps=0"], "max_steps must be >= 1"),
+                                         (["optimizer=rmsprop"], "optimizer must be")])
+def test_bad_overrides_are_config_errors(sets, match):
+    with pytest.raises(ConfigError, match=match):
+        resolve_config("alexnet", "quick", sets=sets)
+
+
+def test_unknown_profile_lists_the_known_ones():
+    with pytest.raises(ConfigError, match="known profiles: .*paper.*quick"):
+        resolve_config("alexnet", "turbo")
+
+
+# ------------------------------------------------------------------------------------------------ loss
+
+
+def test_loss_is_the_papers_weighted_cross_entropy():
+    g = torch.Generator().manual_seed(0)
+    logits = torch.randn(3, SEQUENCE_LENGTH, NUM_CLASSES, generator=g)
+    labels = torch.randint(0, NUM_CLASSES, (3, SEQUENCE_LENGTH), generator=g)
+    q = torch.rand(SEQUENCE_LENGTH, NUM_CLASSES, generator=g) + 0.5
+    log_o = torch.log_softmax(logits, dim=-1)
+    by_hand = 0.0
+    for b in range(3):  # E(V, O) = -1/T sum_t q_t(v_t) log o_t[v_t], then the batch mean
+        by_hand += -sum(q[t, labels[b, t]] * log_o[b, t, labels[b, t]] for t in range(SEQUENCE_LENGTH)) / SEQUENCE_LENGTH
+    assert weighted_sequence_loss(logits, labels, q).item() == pytest.approx(by_hand.item() / 3, rel=1e-5)
+    ones = torch.ones(SEQUENCE_LENGTH, NUM_CLASSES)
+    plain = torch.nn.functional.cross_entropy(logits.reshape(-1, NUM_CLASSES), labels.reshape(-1))
+    assert weighted_sequence_loss(logits, labels, ones).item() == pytest.approx(plain.item(), rel=1e-5)
+
+
+def test_learning_rate_goes_from_lr_to_lr_final():
+    c = tiny_config("alexnet", max_steps=100, lr=1e-2, lr_final=1e-4)
+    recipe = make_recipe(c, np.ones((SEQUENCE_LENGTH, NUM_CLASSES)))
+    opt = recipe.configure_optimizers()
+    sched = opt["lr_scheduler"]["scheduler"]
+    assert opt["lr_scheduler"]["interval"] == "step"
+    lrs = []
+    for _ in range(101):
+        lrs.append(opt["optimizer"].param_groups[0]["lr"])
+        opt["optimizer"].step()
+        sched.step()
+    assert lrs[0] == pytest.approx(1e-2) and lrs[100] == pytest.approx(1e-4) and lrs[50] == pytest.approx(1e-3)
+    assert all(a > b for a, b in zip(lrs, lrs[1:]))
+    assert isinstance(opt["optimizer"], torch.optim.SGD) and opt["optimizer"].defaults["momentum"] == 0.9
+
+
+# ------------------------------------------------------------------------------- every registered model
+
+
+@pytest.mark.parametrize("name", list_models())
+def test_fast_dev_run_every_registered_model(name, tiny_dataset):
+    set_determinism(0, threads=2)
+    config = tiny_config(name)
+    dm = data_module(tiny_dataset, config)
+    recipe = make_recipe(config, dm.class_weights())
+    trainer = build_trainer(config, None, progress=False, fast_dev_run=True)
+    trainer.fit(recipe, datamodule=dm)
+    assert trainer.global_step == 1
+    assert math.isfinite(float(trainer.callback_metrics["train/loss"]))
+    assert "val/exact" in trainer.callback_metrics
+    trainer.test(recipe, datamodule=dm, verbose=False)
+    preds = recipe.test_predictions
+    assert preds.shape == (config.eval_batch_size if len(dm.splits["test"]) > config.eval_batch_size
+                           else len(dm.splits["test"]), SEQUENCE_LENGTH)
+    assert ((preds >= 0) & (preds <= STOP)).all()
+
+
+# ------------------------------------------------------------------------------------- the model learns
+
+
+def test_overfits_32_training_pushes(tiny_dataset):
+    """The whole pipeline (cache, force images, masks, loss, optimiser) can fit 32 pushes exactly."""
+    set_determinism(0, threads=2)
+    steps = 150
+    config = tiny_config("alexnet", batch_size=32, max_steps=steps, optimizer="adamw", lr=2e-3, lr_final=2e-4,
+                         weight_decay=0.0, val_every_n_epochs=10_000)
+    dm = data_module(tiny_dataset, config, train_limit=32)
+    assert len(dm.splits["train"]) == 32
+    recipe = make_recipe(config, dm.class_weights())
+    trainer = build_trainer(config, None, progress=False, limit_val_batches=0)
+    trainer.fit(recipe, datamodule=dm)
+    assert trainer.global_step == steps
+    recipe.eval()
+    batch = make_model_inputs(dm.splits["train"].__getitems__(list(range(32))), depth=False)
+    with torch.no_grad():
+        preds = recipe.model.predict(batch)
+    exact = (preds == batch["labels"]).all(dim=1).float().mean().item()
+    assert exact >= 0.9, f"exact accuracy on the 32 training pushes after {steps} steps: {exact:.2f}"
