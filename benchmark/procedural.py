@@ -12,8 +12,9 @@ then everything is moved into the project's world frame (REFERENCE.md): camera a
 y forward (the camera heading projected on the floor), z up. So the walls are not axis-aligned in the world,
 as in SUN RGB-D.
 
-``generate_scene(scene_id, rng, config)`` is pure numpy + Python and takes a few milliseconds. The same rng
-seed gives the same scene.
+``generate_scene(scene_id, rng, config)`` is pure Python + numpy and takes about 1 ms (~30 boxes). The same rng
+seed gives the same scene. Public: :class:`ProceduralConfig`, :func:`generate_scene`, :data:`SIZE_PRIORS` and
+:func:`supporter_of` (which object another rests on).
 """
 
 from __future__ import annotations
@@ -265,7 +266,8 @@ def _polygon(W: float, D: float, corner: int | None, nx: float, ny: float) -> li
 
 
 class _Draws:
-    """Random draws from the caller's generator, taken in blocks (numpy's per-call cost would dominate)."""
+    """Random draws from the caller's generator, taken in blocks (numpy's per-call cost would dominate); the
+    sequence depends on the generator's state only, so the same seed still gives the same scene."""
 
     def __init__(self, rng: np.random.Generator, block: int = 512):
         self.rng, self.block = rng, block

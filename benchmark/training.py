@@ -32,6 +32,8 @@ import pytorch_lightning as pl
 import torch
 import torch.nn.functional as F
 
+from baselines.towers import ALEXNET_FC_WIDTH  # fc6 / fc7 width of a (pretrained) AlexNet
+
 from .cli_errors import CheckpointError, ConfigError
 
 PROFILES_DIR = Path(__file__).resolve().parent.parent / "configs"  # the repository's configs/ folder
@@ -191,6 +193,8 @@ def resolve_config(model: str, profile: str = DEFAULT_PROFILE, overrides: dict |
         key, value = parse_override(text)
         apply_mapping(config, {key: value}, f"--set {text}")
     config.profile, config.model = profile, model
+    if str(config.pretrained).lower() != "none" and config.model_kwargs.get("fc_width", ALEXNET_FC_WIDTH) != ALEXNET_FC_WIDTH:
+        config.model_kwargs.pop("fc_width")  # pretrained towers keep their 4096-wide fc6 / fc7
     check_config(config)
     return config
 

@@ -66,3 +66,25 @@ def tiny_sets(**extra) -> list[str]:
               "checkpoint_every_n_steps": 2, "model_kwargs.hidden": 32, "model_kwargs.fc_width": 64,
               "threads": 2, **extra}
     return [f"{k}={v}" for k, v in values.items()]
+
+
+@pytest.fixture(scope="session")
+def tiny_run(tiny_dataset, mlflow_store, tmp_path_factory) -> dict:
+    """One `forscene-bench run` of the tiny resnet_depth on the tiny dataset, into the session's MLflow store:
+    rc, stdout, run id, runs folder, tracking URI (shared by the tracking, predict and evaluate tests)."""
+    import contextlib
+    import io
+    import re
+
+    from benchmark import cli
+
+    runs = tmp_path_factory.mktemp("runs")
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        rc = cli.main(["run", "--model", "resnet_depth", "--data", str(tiny_dataset), "--tracking-uri", mlflow_store,
+                       "--runs-dir", str(runs), "--max-steps", "6", "--seed", "3", "--no-progress",
+                       *sum((["--set", s] for s in tiny_sets()), [])])
+    text = out.getvalue()
+    match = re.search(r"MLflow run id: (\w+)", text)
+    return {"rc": rc, "stdout": text, "run_id": match.group(1) if match else None, "runs_dir": runs,
+            "uri": mlflow_store}
