@@ -33,7 +33,7 @@ class PhysicsConfig:
     linear_damping: float = 0.04  # Blender game-engine defaults
     angular_damping: float = 0.87
     collision_margin: float = 0.0  # metres; boxes have no margin in the released scenes
-    solver_iterations: int = 50  # Bullet constraint solver iterations per step
+    solver_iterations: int = 20  # Bullet solver iterations per tick (10, Bullet's default, lets stacked small objects creep)
     maximal_coordinates: bool = False  # True: plain btRigidBody (2.5x faster, but restoreState is not bit-exact)
     max_ticks: int = 100  # a push is simulated for at most this many ticks
     rest_linear: float = 0.01  # rest: L1 norm of linear velocity (m/s) under this ...
@@ -98,6 +98,8 @@ class Simulator:
     def _call(self, fn, *args, **kwargs):
         return fn(*args, physicsClientId=self.client, **kwargs)
 
+    _extra_engine_parameters: dict = {}
+
     def _build(self) -> None:
         p, c = self.p, self.config
         self._call(p.resetSimulation)
@@ -108,6 +110,7 @@ class Simulator:
             numSubSteps=c.substeps if c.substeps > 1 else 0,
             numSolverIterations=c.solver_iterations,
             deterministicOverlappingPairs=1,
+            **self._extra_engine_parameters,
         )
         layout = self.scene.layout
         floor_z = layout.floor_z if layout is not None else 0.0
