@@ -25,6 +25,7 @@ import json
 import os
 import shutil
 import sys
+import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -117,8 +118,12 @@ def sha256_file(path: Path) -> str:
 
 
 # ---- one worker: one scene -> one shard ------------------------------------------------------------------
-def simulate_scene(images: SceneImages, rng: np.random.Generator, config: BuildConfig, split: str) -> tuple[list[dict], dict, dict]:
-    """Settle the scene, push every visible movable object of the 50 categories; rows, trajectories, counts."""
+def simulate_scene(images: SceneImages, rng: np.random.Generator, config: BuildConfig, split: str,
+                   timings: dict | None = None) -> tuple[list[dict], dict, dict]:
+    """Settle the scene, push every visible movable object of the 50 categories; rows, trajectories, counts.
+
+    ``timings``, if given, accumulates seconds spent pushing (``push_s``) and the number of pushes.
+    """
     from .categories import PUSHED
     from .directions import label_sequence, sequence_length
     from .forces import sample_pushes
@@ -159,7 +164,11 @@ def simulate_scene(images: SceneImages, rng: np.random.Generator, config: BuildC
             # The 2D box: annotated (SUN RGB-D), else the tight box of the visible pixels (x1, y1 exclusive).
             box2d = obj.box2d if obj.box2d is not None else np.r_[visible.min(axis=0), visible.max(axis=0) + 1]
             for push in pushes:
+                t0 = time.perf_counter()
                 traj = sim.push(obj.id, push.point, push.impulse)
+                if timings is not None:
+                    timings["push_s"] = timings.get("push_s", 0.0) + time.perf_counter() - t0
+                    timings["pushes"] = timings.get("pushes", 0) + 1
                 velocities = traj.sampled_velocities(config.labels.sample_ticks)
                 labels = label_sequence(velocities, config.labels.stop_speed)
                 push_id = f"{scene.scene_id}/{obj.id}/{push.point_index}/{push.level}"
@@ -196,15 +205,22 @@ def write_png(path: Path, image: np.ndarray) -> None:
         raise OSError(f"{path}: could not write image")
 
 
-def build_shard(source: SceneSource, scene_id: str, config: BuildConfig, out: Path, digest: str) -> dict:
-    """Make one scene's shard under ``out/scenes/<scene_id>`` atomically; returns its metadata."""
+def build_shard(source: SceneSource, scene_id: str, config: BuildConfig, out: Path, digest: str,
+                timings: dict | None = None) -> dict:
+    """Make one scene's shard under ``out/scenes/<scene_id>`` atomically; returns its metadata.
+
+    ``timings``, if given, accumulates seconds per phase (benchmarks/bench_data.py reads it).
+    """
     import pandas as pd
 
     rng = scene_rng(config.seed, scene_id)
     load_rng, force_rng = rng.spawn(2)
+    t0 = time.perf_counter()
     images = source.load(scene_id, load_rng)
+    t1 = time.perf_counter()
     split = source.split_of(scene_id, config.seed)
-    rows, trajectories, counts = simulate_scene(images, force_rng, config, split)
+    rows, trajectories, counts = simulate_scene(images, force_rng, config, split, timings)
+    t2 = time.perf_counter()
 
     final = out / "scenes" / scene_id
     tmp = out / "scenes" / f".tmp-{scene_id}-{os.getpid()}"
@@ -237,6 +253,10 @@ def build_shard(source: SceneSource, scene_id: str, config: BuildConfig, out: Pa
         shutil.rmtree(tmp)
     else:
         os.replace(tmp, final)
+    if timings is not None:
+        for key, seconds in (("load_s", t1 - t0), ("simulate_s", t2 - t1), ("write_s", time.perf_counter() - t2)):
+            timings[key] = timings.get(key, 0.0) + seconds
+        timings["scenes"] = timings.get("scenes", 0) + 1
     return meta
 
 

@@ -7,8 +7,11 @@
   bookkeeping (restoreState, resetBaseVelocity, stepSimulation x the same number of ticks). Target: <= 30%.
 * rendering: ``Renderer.render`` (load bodies, render, decode RGB / metric depth / instance ids, unload) against
   the bare ``getCameraImage`` call on the same bodies. Target: <= 10%.
+* phases: the builder's worker timed phase by phase in one process (generate + render, rebuild + settle,
+  pushes, writing), giving a per-scene and a per-push cost; the paper-scale build (10k scenes, 65k pushes) is
+  extrapolated from them over ``--workers`` processes (target: < 20 min on 2 cores).
 * build: wall time of a ``--scenes`` default build with ``--workers`` processes (target: 200 scenes < 2 min on
-  2 cores), and the paper-scale figure (10k scenes, 65k pushes) extrapolated from per-scene and per-push costs.
+  2 cores).
 
 Ratios, not absolute times, are the result: the baseline is measured in the same run, interleaved.
 """
@@ -104,7 +107,30 @@ def bench_render(n_scenes: int, rounds: int) -> dict:
             "overhead": ours_t / raw_t - 1.0}
 
 
-def bench_build(scenes: int, workers: int, seconds_per_push: float) -> dict:
+def bench_phases(n_scenes: int, config: BuildConfig) -> dict:
+    """Per-phase seconds of the builder's own worker code, one process: per scene and per push."""
+    from benchmark.dataset import build_digest, build_shard
+
+    source = ProceduralSource(scenes=n_scenes)
+    out = Path(tempfile.mkdtemp(prefix="forscene-phases-"))
+    timings: dict = {}
+    try:
+        (out / "scenes").mkdir()
+        digest = build_digest(source, config)
+        build_shard(source, source.scene_ids()[0], config, out, digest)  # warm-up (renderer, textures)
+        for sid in source.scene_ids()[1:]:
+            build_shard(source, sid, config, out, digest, timings)
+    finally:
+        shutil.rmtree(out, ignore_errors=True)
+    scenes, pushes = timings["scenes"], timings["pushes"]
+    fixed = (timings["load_s"] + timings["simulate_s"] - timings["push_s"] + timings["write_s"]) / scenes
+    return {"scenes": scenes, "pushes": pushes, "load_s_per_scene": timings["load_s"] / scenes,
+            "settle_and_bookkeeping_s_per_scene": (timings["simulate_s"] - timings["push_s"]) / scenes,
+            "write_s_per_scene": timings["write_s"] / scenes, "fixed_s_per_scene": fixed,
+            "s_per_push": timings["push_s"] / pushes}
+
+
+def bench_build(scenes: int, workers: int) -> dict:
     out = Path(tempfile.mkdtemp(prefix="forscene-bench-"))
     try:
         t = time.perf_counter()
@@ -114,12 +140,7 @@ def bench_build(scenes: int, workers: int, seconds_per_push: float) -> dict:
     finally:
         shutil.rmtree(out, ignore_errors=True)
     pushes = manifest["counts"]["pushes"]
-    # wall * workers = scenes * t_scene + pushes * t_push: split off the per-scene part (generate, render,
-    # rebuild, settle, write) using the per-push cost measured above, then scale to the paper's counts.
-    per_scene = max(wall * workers - pushes * seconds_per_push, 0.0) / scenes
-    paper = (10_000 * per_scene + 65_000 * seconds_per_push) / workers
-    return {"scenes": scenes, "workers": workers, "pushes": pushes, "wall_s": wall,
-            "scenes_per_s": scenes / wall, "per_scene_s": per_scene, "paper_scale_minutes": paper / 60.0}
+    return {"scenes": scenes, "workers": workers, "pushes": pushes, "wall_s": wall, "scenes_per_s": scenes / wall}
 
 
 def main() -> None:
@@ -128,6 +149,7 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--sim-scenes", type=int, default=6)
     ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--phase-scenes", type=int, default=11, help="scenes timed phase by phase (first is warm-up)")
     ap.add_argument("--out", default="bench_out")
     args = ap.parse_args()
     config = BuildConfig(seed=0)
@@ -138,16 +160,22 @@ def main() -> None:
     ren = bench_render(args.sim_scenes, args.rounds)
     print(f"rendering:  {ren['ours_images_per_s']:.1f} images/s vs raw getCameraImage {ren['raw_images_per_s']:.1f} "
           f"(overhead {ren['overhead']:+.1%}, target <= +10%)")
-    build = bench_build(args.scenes, args.workers, sim["seconds_per_push"])
+    phases = bench_phases(args.phase_scenes, config)
+    paper_min = (10_000 * phases["fixed_s_per_scene"] + 65_000 * phases["s_per_push"]) / args.workers / 60.0
+    print(f"phases:     per scene {phases['fixed_s_per_scene'] * 1000:.0f} ms (generate + render "
+          f"{phases['load_s_per_scene'] * 1000:.0f}, rebuild + settle {phases['settle_and_bookkeeping_s_per_scene'] * 1000:.0f}, "
+          f"write {phases['write_s_per_scene'] * 1000:.0f}), per push {phases['s_per_push'] * 1000:.1f} ms "
+          f"-> paper scale (10k scenes, 65k pushes) on {args.workers} workers: {paper_min:.1f} min (target < 20 min)")
+    build = bench_build(args.scenes, args.workers)
     print(f"build:      {build['scenes']} scenes ({build['pushes']} pushes) in {build['wall_s']:.1f} s with "
-          f"{build['workers']} workers (target < 120 s); paper scale (10k scenes, 65k pushes) extrapolated "
-          f"{build['paper_scale_minutes']:.1f} min (target < 20 min)")
-    result = {"simulation": sim, "rendering": ren, "build": build, "versions": package_versions()}
+          f"{build['workers']} workers (target < 120 s)")
+    phases["paper_scale_minutes"] = paper_min
+    result = {"simulation": sim, "rendering": ren, "phases": phases, "build": build, "versions": package_versions()}
     out = Path(args.out)
     out.mkdir(exist_ok=True)
     (out / "bench_data.json").write_text(json.dumps(result, indent=1))
     print(json.dumps({"sim_overhead": round(sim["overhead"], 3), "render_overhead": round(ren["overhead"], 3),
-                      "build_200_s": round(build["wall_s"], 1), "paper_scale_min": round(build["paper_scale_minutes"], 1)}))
+                      "build_s": round(build["wall_s"], 1), "paper_scale_min": round(paper_min, 1)}))
 
 
 if __name__ == "__main__":
