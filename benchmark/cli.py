@@ -21,14 +21,9 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     from .dataset import DatasetError
     from .scene import SceneError
 
-    errors: list[type[BaseException]] = [UserError, SceneError, DatasetError]
-    try:  # optional modules register their own error types
-        from . import cli_errors
+    from . import cli_errors
 
-        errors.extend(cli_errors.ERRORS)
-    except ImportError:
-        pass
-    return tuple(errors)
+    return (UserError, SceneError, DatasetError, *cli_errors.ERRORS)
 
 
 def parse_vector(text: str, n: int, name: str) -> list[float]:
@@ -155,12 +150,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--sample", required=True, help="a push_id or a row number")
     s.add_argument("--out", required=True, help="output PNG")
     s.set_defaults(func=cmd_data_show)
-    try:
-        from . import cli_sunrgbd
+    from . import cli_sunrgbd
 
-        cli_sunrgbd.add_parsers(dsub)
-    except ImportError:
-        pass
+    cli_sunrgbd.add_parsers(dsub)
 
     sim = sub.add_parser("simulate", help="push one object of a scene JSON and print the motion")
     sim.add_argument("--scene", required=True)
@@ -170,12 +162,9 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--level", type=int, default=1)
     sim.set_defaults(func=cmd_simulate)
 
-    try:
-        from . import cli_train
+    from . import cli_train
 
-        cli_train.add_parsers(sub)
-    except ImportError:
-        pass
+    cli_train.add_parsers(sub)
     return parser
 
 

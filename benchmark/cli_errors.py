@@ -25,18 +25,19 @@ class QueryError(ValueError):
 
 
 def _zoo_errors() -> tuple[type[BaseException], ...]:
-    try:
-        from baselines.registry import UnknownModelError
-        from baselines.towers import PretrainedWeightsError
-    except ImportError:  # the zoo is not installed: nothing to add
-        return ()
-    return (UnknownModelError, PretrainedWeightsError)
+    """The zoo's error types, if the zoo is loaded: an exception of those types implies its module is imported,
+    so a user error raised before any model was touched never pays for importing torch here."""
+    import sys
+
+    found = []
+    for module, name in (("baselines.registry", "UnknownModelError"), ("baselines.towers", "PretrainedWeightsError")):
+        if module in sys.modules:
+            found.append(getattr(sys.modules[module], name))
+    return tuple(found)
 
 
 def __getattr__(name: str):
-    """``ERRORS`` is made on first access: importing this module for its classes stays torch-free."""
+    """``ERRORS`` is made on each access (the zoo may have been imported meanwhile); no torch import here."""
     if name == "ERRORS":
-        errors = (ConfigError, PredictionsError, CheckpointError, QueryError, *_zoo_errors())
-        globals()["ERRORS"] = errors
-        return errors
+        return (ConfigError, PredictionsError, CheckpointError, QueryError, *_zoo_errors())
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

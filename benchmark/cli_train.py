@@ -12,8 +12,6 @@ push must appear exactly once; ``runs/<run_id>/predictions/test_predictions.parq
 
 from __future__ import annotations
 
-import argparse
-import sys
 from pathlib import Path
 
 PRED_COLUMNS = [f"pred_{t}" for t in range(6)]
@@ -243,7 +241,7 @@ def cmd_predict(args) -> int:
         d = cv2.resize(depth, (w, h), interpolation=cv2.INTER_NEAREST)
         raw["depth"] = torch.from_numpy(d.astype(np.int32))[None]
     with torch.no_grad():
-        labels = model.predict(make_model_inputs(raw, use_depth))[0].numpy()
+        labels = model.predict(make_model_inputs(raw, use_depth, config.force_sigma_min_px))[0].numpy()
     names = describe(labels)
     print(f"model {config.model} ({args.checkpoint}); force azimuth {args.azimuth:g} deg, level {args.level}/{args.n_levels} "
           f"at ({int(u)}, {int(v)})")
@@ -275,6 +273,3 @@ def cmd_models(args) -> int:
         print("  ".join(str(x).ljust(wd) for x, wd in zip(r[:4], widths)) + "  " + r[4])
     return 0
 
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(0)

@@ -131,17 +131,19 @@ def _draw_image(ax, s: Sample) -> None:
 
 
 def _draw_motion(ax, predicted, truth=None) -> None:
+    extent = 1.0
     for labels, style, colour, name in ((truth, "--", "tab:green", "true"), (predicted, "-", "tab:orange", "pred")):
         if labels is None:
             continue
         xy = _project(motion_path(labels))
         ax.plot(xy[:, 0], xy[:, 1], style, color=colour, marker=".", linewidth=2, label=name)
         ax.plot(xy[-1:, 0], xy[-1:, 1], "o", color="red", markersize=5)
+        extent = max(extent, float(np.abs(xy).max()))
     for axis, colour in (((1, 0, 0), "0.6"), ((0, 1, 0), "0.6"), ((0, 0, 1), "0.6")):  # world axes
         xy = _project(np.array([[0, 0, 0], axis], dtype=float) * 0.6)
         ax.plot(xy[:, 0], xy[:, 1], color=colour, linewidth=0.8)
     ax.set_aspect("equal")
-    lim = 6.5
+    lim = extent + 0.5
     ax.set_xlim(-lim, lim)
     ax.set_ylim(-lim, lim)
     ax.set_xticks([])

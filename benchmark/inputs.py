@@ -33,8 +33,8 @@ import pytorch_lightning as pl
 import torch
 
 from .dataset import LABEL_COLUMNS, DatasetError, load_manifest, load_pushes
-from .directions import NUM_CLASSES, SEQUENCE_LENGTH
-from .force_image import box_masks_torch, force_images_torch
+from .directions import NUM_CLASSES, SEQUENCE_LENGTH, STOP
+from .force_image import FORCE_SIGMA_PX, box_masks_torch, force_images_torch
 
 CACHE_FORMAT = "forscene-input-cache/1"
 IMAGENET_MEAN = (0.485, 0.456, 0.406)  # RGB normalisation of the image tower input (torchvision's)
@@ -145,29 +145,29 @@ class InputCache:
         tmp.mkdir()
         try:
             n = len(images)
-            rgb = np.lib.format.open_memmap(tmp / "rgb.npy", mode="w+", dtype=np.uint8, shape=(n, h, w, 3))
-            depth = np.lib.format.open_memmap(tmp / "depth.npy", mode="w+", dtype=np.uint16, shape=(n, h, w))
+            arrays = {  # written in place by the decoding threads
+                "rgb_path": np.lib.format.open_memmap(tmp / "rgb.npy", mode="w+", dtype=np.uint8, shape=(n, h, w, 3)),
+                "depth_path": np.lib.format.open_memmap(tmp / "depth.npy", mode="w+", dtype=np.uint16, shape=(n, h, w)),
+            }
+            readers = {"rgb_path": (read_rgb, cv2.INTER_AREA), "depth_path": (read_depth, cv2.INTER_NEAREST)}
 
             def one(i: int) -> None:
                 row = images.iloc[i]
                 src = (int(row.image_height), int(row.image_width))
-                for name, reader, interp, out in (
-                    ("rgb_path", read_rgb, cv2.INTER_AREA, rgb),
-                    ("depth_path", read_depth, cv2.INTER_NEAREST, depth),
-                ):
+                for name, (reader, interp) in readers.items():
                     path = self.dataset_dir / row[name]
                     image = reader(path)
                     if image.shape[:2] != src:
                         raise DatasetError(
                             f"{path}: image is {image.shape[1]}x{image.shape[0]} but the push table says "
                             f"{src[1]}x{src[0]} (fields image_width, image_height)")
-                    out[i] = cv2.resize(image, (w, h), interpolation=interp)
+                    arrays[name][i] = cv2.resize(image, (w, h), interpolation=interp)
 
             with ThreadPoolExecutor(self.workers) as pool:
                 list(pool.map(one, range(n)))
-            rgb.flush()
-            depth.flush()
-            del rgb, depth
+            for array in arrays.values():
+                array.flush()
+            arrays.clear()  # close the memmaps before the folder is renamed
             index = {"format": CACHE_FORMAT, "dataset_checksum": checksum, "size": [h, w],
                      "rgb_resize": "cv2.INTER_AREA", "depth_resize": "cv2.INTER_NEAREST", "depth_unit": "mm",
                      "images": images["rgb_path"].tolist(), "depth_images": images["depth_path"].tolist()}
@@ -197,9 +197,11 @@ class PushSplit(torch.utils.data.Dataset):
     ``row`` (B,) int64: the row in :attr:`table`.
     """
 
-    def __init__(self, table, cache: InputCache, depth: bool):
+    def __init__(self, table, cache: InputCache, depth: bool, hflip_seed: int | None = None):
         self.table = table.reset_index(drop=True)
         self.cache, self.depth = cache, depth
+        # mirror augmentation (training only): None = off; else the seed of the per-sample coin flips
+        self.rng = None if hflip_seed is None else np.random.default_rng(hflip_seed)
         t = self.table
         missing = sorted(set(t["rgb_path"]) - set(cache.image_index))
         if missing:
@@ -238,10 +240,38 @@ class PushSplit(torch.utils.data.Dataset):
             depth = np.empty((len(rows),) + self.cache.depth.shape[1:], dtype=np.uint16)
             depth[order] = self.cache.depth[images[order]]
             batch["depth"] = torch.from_numpy(depth.astype(np.int32))  # torch has no uint16 arithmetic
+        if self.rng is not None:
+            mirror_(batch, torch.from_numpy(self.rng.random(len(rows)) < 0.5))
         return batch
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
         return {k: v[0] for k, v in self.__getitems__([i]).items()}
+
+
+# direction class -> its mirror image under x -> -x: azimuth phi -> 180 - phi (0 right <-> 4 left, 2 away and
+# 6 toward stay), the same for the downward ring, down and stop stay
+MIRRORED_CLASS = np.array([(4 - k) % 8 for k in range(8)] + [8 + (4 - k) % 8 for k in range(8)] + [16, STOP])
+
+
+def mirror_(batch: dict[str, torch.Tensor], flip: torch.Tensor) -> None:
+    """Mirror the rows ``flip`` (B,) bool of a raw batch left-right, in place: the image (and depth), the box,
+    the impact pixel, the force azimuth (phi -> 180 - phi) and the labels (x -> -x).
+
+    The mirrored push is the same physics seen in a mirror: with a camera whose principal point is centred
+    (the procedural renderer's; SUN RGB-D's nearly) the image of the world reflected in the camera's x = 0
+    plane is the image flipped, and rigid-body physics under gravity along -z is symmetric under x -> -x.
+    """
+    if not bool(flip.any()):
+        return
+    width = batch["src_hw"][flip, 1].to(torch.float32)  # (F,) source widths
+    batch["rgb"][flip] = batch["rgb"][flip].flip(2)  # (F, H, W, 3) along W
+    if "depth" in batch:
+        batch["depth"][flip] = batch["depth"][flip].flip(2)
+    box = batch["box"][flip]
+    batch["box"][flip] = torch.stack([width - box[:, 2], box[:, 1], width - box[:, 0], box[:, 3]], dim=1)
+    batch["impact"][flip, 0] = width - 1 - batch["impact"][flip, 0]  # pixel u -> W - 1 - u
+    batch["azimuth"][flip] = torch.remainder(180.0 - batch["azimuth"][flip], 360.0)
+    batch["labels"][flip] = torch.from_numpy(MIRRORED_CLASS)[batch["labels"][flip]]
 
 
 def _keep_batch(batch):  # PushSplit.__getitems__ already returns the collated batch
@@ -251,12 +281,20 @@ def _keep_batch(batch):  # PushSplit.__getitems__ already returns the collated b
 # ------------------------------------------------------------------------------------ batch -> model input
 
 
-def make_model_inputs(raw: dict[str, torch.Tensor], depth: bool) -> dict[str, torch.Tensor]:
+def force_sigma_source_px(src_hw: tuple[int, int], out_hw: tuple[int, int], min_out_px: float = 0.0) -> float:
+    """The force blob's sigma in source pixels: REFERENCE.md's 5 px, widened if asked so that it is at least
+    ``min_out_px`` output pixels along both axes (0: never widened)."""
+    scale = max(src_hw[0] / out_hw[0], src_hw[1] / out_hw[1])  # source px per output px, coarser axis
+    return max(FORCE_SIGMA_PX, min_out_px * scale)
+
+
+def make_model_inputs(raw: dict[str, torch.Tensor], depth: bool, force_sigma_min_px: float = 0.0) -> dict[str, torch.Tensor]:
     """A raw batch (see :class:`PushSplit`) -> the model batch, on the raw batch's device, vectorised.
 
     Returns ``image`` (B, 4|5, H, W), ``force_image`` (B, 3, H, W), and passes ``labels`` / ``row`` through.
     Force images and masks are rendered per distinct source size in the batch (one group when all images
-    share a sensor).
+    share a sensor). ``force_sigma_min_px``: the smallest blob sigma in *output* pixels (see
+    :func:`force_sigma_source_px`); 0 keeps REFERENCE.md's 5 source pixels at every input size.
     """
     rgb = raw["rgb"]  # (B, H, W, 3) uint8
     device = rgb.device
@@ -273,8 +311,9 @@ def make_model_inputs(raw: dict[str, torch.Tensor], depth: bool) -> dict[str, to
         src = (int(size[0]), int(size[1]))
         mask[sel] = box_masks_torch(raw["box"][sel], src, (h, w), device=device)
         impact = raw["impact"][sel]
+        sigma = force_sigma_source_px(src, (h, w), force_sigma_min_px)
         force[sel] = force_images_torch(impact[:, 0], impact[:, 1], raw["azimuth"][sel], raw["level"][sel],
-                                        raw["n_levels"][sel], src, (h, w), device=device)
+                                        raw["n_levels"][sel], src, (h, w), sigma_px=sigma, device=device)
     channels = [x, mask]
     if depth:
         d = raw["depth"].float().div(1000.0).clamp(0.0, DEPTH_MAX_M) / DEPTH_MAX_M  # (B, H, W) in [0, 1]
@@ -323,6 +362,8 @@ class InputConfig:
     batch_size: int = 64  # training batch
     eval_batch_size: int = 128  # validation / test batch (no gradients: larger is fine)
     num_workers: int = 0  # loader processes; 0: in the training process (memmap reads are cheap)
+    force_sigma_min_px: float = 0.0  # widen the force blob to at least this sigma in input px (0: never)
+    hflip: bool = False  # mirror a random half of each training batch (see mirror_); the paper: no augmentation
     train_limit: int | None = None  # use only the first N training pushes (overfitting tests)
     seed: int = 0  # shuffling seed
 
@@ -359,7 +400,8 @@ class ForSceneDataModule(pl.LightningDataModule):
             if len(part) == 0:
                 raise DatasetError(f"{self.data_dir}: the {split} split has no pushes (a dataset this small "
                                    "cannot be trained and evaluated; build more scenes)")
-            self.splits[split] = PushSplit(part, self.cache, self.config.depth)
+            hflip_seed = self.config.seed if split == "train" and self.config.hflip else None
+            self.splits[split] = PushSplit(part, self.cache, self.config.depth, hflip_seed)
 
     @property
     def checksum(self) -> str:
@@ -394,4 +436,4 @@ class ForSceneDataModule(pl.LightningDataModule):
         return self.test_dataloader()
 
     def on_after_batch_transfer(self, batch, dataloader_idx: int):
-        return make_model_inputs(batch, self.config.depth)  # on the training device, whole batch at once
+        return make_model_inputs(batch, self.config.depth, self.config.force_sigma_min_px)  # on device, whole batch

@@ -15,15 +15,13 @@ optimiser, scheduler and loop state from ``last.ckpt``, so it ends at the same t
 from __future__ import annotations
 
 import json
-import os
-import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from .cli_errors import CheckpointError, ConfigError
+from .cli_errors import CheckpointError
 from .dataset import load_manifest
 from .training import RunConfig, config_yaml, flat_params
 
@@ -61,6 +59,20 @@ def log(message: str) -> None:
     print(f"[forscene-bench] {message}", file=sys.stderr, flush=True)
 
 
+def quiet_backends() -> None:
+    """Lightning's and MLflow's info chatter (GPU/TPU banners, tips, table creation) off; warnings stay."""
+    import logging
+    import warnings
+
+    import mlflow  # noqa: F401  (it sets its loggers' levels when imported: import it first, then override)
+
+    for name in ("pytorch_lightning", "lightning_fabric", "mlflow", "alembic"):
+        logging.getLogger(name).setLevel(logging.WARNING)
+    warnings.filterwarnings("ignore", message=".*LeafSpec.*")  # a deprecation inside Lightning itself
+    warnings.filterwarnings("ignore", message=".*does not have many workers.*")  # num_workers=0 is our choice
+    warnings.filterwarnings("ignore", message=".*Checkpoint directory .* exists and is not empty.*")  # --resume
+
+
 def ensure_dataset(config: RunConfig, progress: bool = True) -> Path:
     """The dataset folder of ``config``; the default procedural dataset is built on first use."""
     if config.data is not None:
@@ -80,23 +92,24 @@ def ensure_dataset(config: RunConfig, progress: bool = True) -> Path:
     return path
 
 
-def _run_tags(config: RunConfig, manifest: dict, data: Path) -> dict:
-    from . import __version__
-
+def _run_tags(config: RunConfig, manifest: dict) -> dict:
+    """The tags that identify "the same run" for --resume."""
     return {"forscene.model": config.model, "forscene.profile": config.profile, "seed": config.seed,
             "dataset.checksum": manifest["checksum"]}
 
 
-def _open_run(tracker, config: RunConfig, manifest: dict, data: Path, runs_dir: Path, resume) -> tuple[str, RunConfig, Path | None]:
+def _open_run(tracker, config: RunConfig, manifest: dict, runs_dir: Path, resume) -> tuple[str, RunConfig, Path | None]:
     """(run id, config to use, checkpoint to resume from or None)."""
-    key = {k: str(v) for k, v in _run_tags(config, manifest, data).items()}
+    key = {k: str(v) for k, v in _run_tags(config, manifest).items()}
     if resume:
         if resume == "latest":
-            candidates = tracker.find_resumable(key)
+            candidates = [r for r in tracker.find_resumable(key)  # newest first, with a checkpoint to go on from
+                          if (Path(r.data.tags.get("forscene.run_dir", runs_dir / r.info.run_id))
+                              / "checkpoints" / "last.ckpt").is_file()]
             if not candidates:
                 raise CheckpointError(
-                    f"--resume: no unfinished run of model {config.model!r}, profile {config.profile!r}, seed "
-                    f"{config.seed} on dataset {manifest['checksum'][:12]} in {tracker.uri}")
+                    f"--resume: no unfinished run with a checkpoint of model {config.model!r}, profile "
+                    f"{config.profile!r}, seed {config.seed} on dataset {manifest['checksum'][:12]} in {tracker.uri}")
             run = candidates[0]
         else:
             try:
@@ -141,6 +154,8 @@ def run_experiment(config: RunConfig, *, tracking_uri: str | None = None, runs_d
     t0 = time.perf_counter()
     from .tracking import MlflowCallback, Tracker, resolve_tracking_uri
 
+    quiet_backends()
+
     runs_dir = Path(runs_dir)
     data = ensure_dataset(config, progress)
     manifest = load_manifest(data)
@@ -148,7 +163,7 @@ def run_experiment(config: RunConfig, *, tracking_uri: str | None = None, runs_d
     if uri.startswith("sqlite:///"):
         Path(uri[len("sqlite:///"):]).parent.mkdir(parents=True, exist_ok=True)
     tracker = Tracker(uri)
-    run_id, config, resume_ckpt = _open_run(tracker, config, manifest, data, runs_dir, resume)
+    run_id, config, resume_ckpt = _open_run(tracker, config, manifest, runs_dir, resume)
     config.data = str(data)
     run_dir = runs_dir / run_id
     log(f"MLflow run {run_id} ({uri}); run folder {run_dir}")
@@ -183,7 +198,8 @@ def _train_and_test(config, tracker, run_id, run_dir, data, manifest, resume_ckp
     set_determinism(config.seed, config.threads)
     dm = ForSceneDataModule(data, InputConfig(size=config.size, depth=needs_depth(config.model),
                                               batch_size=config.batch_size, eval_batch_size=config.eval_batch_size,
-                                              num_workers=config.num_workers, seed=config.seed))
+                                              num_workers=config.num_workers, seed=config.seed,
+                                              force_sigma_min_px=config.force_sigma_min_px, hflip=config.hflip))
     dm.prepare_data()
     dm.setup("fit")
     weights = dm.class_weights(config.class_weight_power)
@@ -260,9 +276,3 @@ def _write_outputs(run_dir: Path, config, dm, test, preds, metrics, baseline, be
     out += [(fig5a, "figures"), (fig5b, "figures"), (fig6, "figures"), (best, "checkpoints")]
     return out
 
-
-def clear_run_dir(run_dir: Path) -> None:  # helper for tests and users who want to drop a run's files
-    shutil.rmtree(run_dir, ignore_errors=True)
-
-
-__all__ = ["DEFAULT_DATA", "RunResult", "ensure_dataset", "run_experiment", "ConfigError", "os"]

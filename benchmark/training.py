@@ -55,6 +55,8 @@ class RunConfig:
     batch_size: int = 64  # training batch
     eval_batch_size: int = 256  # validation / test batch
     num_workers: int = 0  # data loader processes (0: in process; the cache makes loading cheap)
+    force_sigma_min_px: float = 0.0  # force blob sigma at least this many input px (0: REFERENCE's 5 source px)
+    hflip: bool = False  # mirror augmentation of training pushes (image, box, point, azimuth, labels)
     # -- optimisation
     max_steps: int = 600  # optimiser steps (the paper's iterations)
     optimizer: str = "sgd"  # "sgd" (momentum) | "adamw"
@@ -112,6 +114,11 @@ def _coerce(key: str, value, source: str):
         if isinstance(value, bool) or not isinstance(value, int):
             raise ConfigError(f"{source}: {key} must be an integer, got {value!r}")
     elif isinstance(default, float) or key == "gradient_clip":
+        if isinstance(value, str):  # YAML 1.1 reads "1e-3" (no dot) as a string
+            try:
+                value = float(value)
+            except ValueError:
+                pass
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
             raise ConfigError(f"{source}: {key} must be a number, got {value!r}")
         value = float(value)
@@ -236,10 +243,11 @@ def flat_params(config: RunConfig) -> dict[str, str]:
 
 
 def needs_depth(model_name: str) -> bool:
-    from baselines.registry import model_info  # noqa: F401  (registers the zoo)
-    from baselines.registry import _entry
+    """Whether the registered model reads the depth channel (its input contract)."""
+    import baselines  # noqa: F401  (importing the zoo registers the models)
+    from baselines.registry import model_info
 
-    return "depth" in _entry(model_name).inputs
+    return "depth" in model_info(model_name)["input_contract"]["inputs"]
 
 
 def build_model(config: RunConfig, pretrained: str | None = None):
@@ -374,7 +382,7 @@ def build_trainer(config: RunConfig, run_dir: Path | None, callbacks=(), progres
         cbs.append(ModelCheckpoint(dirpath=ckpt_dir, filename="last", every_n_train_steps=config.checkpoint_every_n_steps,
                                    save_top_k=1, monitor=None, enable_version_counter=False, save_on_train_epoch_end=False))
         cbs.append(ModelCheckpoint(dirpath=ckpt_dir, filename="best", monitor="val/exact", mode="max", save_top_k=1,
-                                   enable_version_counter=False))
+                                   save_weights_only=True, enable_version_counter=False))
     kwargs = dict(
         max_steps=config.max_steps, max_epochs=-1, accelerator=config.accelerator, devices=1,
         precision=config.precision, deterministic="warn", logger=False, callbacks=cbs,

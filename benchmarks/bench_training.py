@@ -32,7 +32,7 @@ except ImportError:  # run from a plain checkout
 
 import torch
 
-from benchmark.inputs import ForSceneDataModule, InputConfig, make_model_inputs
+from benchmark.inputs import ForSceneDataModule, InputConfig
 from benchmark.training import (
     build_trainer,
     make_recipe,
@@ -105,12 +105,12 @@ def lightning_loop(recipe, config, batches) -> float:
     return marks["end"] - marks["start"]  # from the first step's start to the end of fitting: all steps
 
 
-def data_throughput(dm, depth: bool, n_batches: int) -> float:
+def data_throughput(dm, n_batches: int) -> float:
     """Samples/s of the training loader plus the per-batch assembly of the model inputs."""
     n, t0 = 0, time.perf_counter()
     while n < n_batches * dm.config.batch_size:
         for raw in dm.train_dataloader():
-            make_model_inputs(raw, depth)
+            dm.on_after_batch_transfer(raw, 0)
             n += len(raw["labels"])
             if n >= n_batches * dm.config.batch_size:
                 break
@@ -169,7 +169,7 @@ def main(argv=None) -> int:
     depth = needs_depth(config.model)
     set_determinism(0, config.threads)
     dm = ForSceneDataModule(data, InputConfig(size=config.size, depth=depth, batch_size=config.batch_size,
-                                              seed=0))
+                                              seed=0, force_sigma_min_px=config.force_sigma_min_px))
     dm.prepare_data()
     dm.setup("fit")
     weights = dm.class_weights(config.class_weight_power)
@@ -177,7 +177,7 @@ def main(argv=None) -> int:
     batches = []
     while len(batches) < args.steps + 1:
         for raw in dm.train_dataloader():
-            batches.append(make_model_inputs(raw, depth))
+            batches.append(dm.on_after_batch_transfer(raw, 0))
             if len(batches) == args.steps + 1:
                 break
     warm = batches[:1]
@@ -196,7 +196,7 @@ def main(argv=None) -> int:
     samples = sum(len(b["labels"]) for b in batches)
     bare = samples / statistics.median(bare_s)
     light = samples / statistics.median(light_s)
-    data_rate = data_throughput(dm, depth, n_batches=max(20, args.steps))
+    data_rate = data_throughput(dm, n_batches=max(20, args.steps))
 
     summary = {
         "model": config.model, "profile": config.profile, "input_size": config.size[0], "batch": config.batch_size,

@@ -1,19 +1,38 @@
 description: >
-  CPU minutes on the default dataset: reduced input size, narrow fc6/fc7 and RNN, trained from scratch.
+  The built-in default: a few minutes on a 2-core CPU on the default dataset (200 procedural scenes, about
+  1,300 training pushes). It departs from the paper's recipe (configs/paper.yaml) where a few hundred CPU
+  steps from scratch need it, each measured on the default dataset (val exact; most-frequent baseline 10-14%):
+  * 64 px input (the smallest AlexNet's pooling stack accepts is 63), fc6/fc7 512 wide and 256 RNN hidden
+    units instead of 4096 / 1000, no ImageNet init;
+  * the force blob widened to sigma = 2 input px (force_sigma_min_px): REFERENCE.md's 5 px at 640 px source
+    is 0.5 px at 64 px, a one-pixel dot whose colour the from-scratch force tower learns slowly and overfits
+    (val exact 11-14% after 600 steps; 22-24% with sigma 2 px after 300-400 steps, earlier dataset build);
+  * AdamW instead of SGD (SGD from scratch does not start learning within this budget);
+  * W0 and the I-block of W drawn from N(0, 0.02) instead of N(0, 0.001) (with 0.001 the towers get almost
+    no gradient in the first hundreds of steps);
+  * mirror augmentation (hflip): a random half of each training batch seen in a mirror (image, box, impact
+    pixel, azimuth 180 - phi, labels x -> -x; the physics is symmetric), against overfitting the ~1,300
+    training pushes (val exact 18.6% best without, 22.5% with, 400 steps);
+  * unweighted cross entropy (class_weight_power 0): with the paper's inverse-frequency q_t the rare "keep
+    moving" classes at late steps get most of the weight, and in this budget the model never predicts stop
+    (0% val exact after 200 steps).
 defaults:
   input_size: 64
-  batch_size: 64
+  force_sigma_min_px: 2.0
+  hflip: true
+  batch_size: 32
   eval_batch_size: 256
-  max_steps: 600
-  optimizer: sgd
-  lr: 1.0e-2
-  lr_final: 1.0e-4
+  max_steps: 400
+  optimizer: adamw
+  lr: 1.0e-3
+  lr_final: 3.0e-4
   momentum: 0.9
-  weight_decay: 5.0e-4
-  class_weight_power: 1.0
+  weight_decay: 1.0e-4
+  class_weight_power: 0.0
   pretrained: none
-  val_every_n_epochs: 5
-  checkpoint_every_n_steps: 50
+  val_every_n_epochs: 2
+  checkpoint_every_n_steps: 100
   model_kwargs:
     fc_width: 512
     hidden: 256
+    input_init_std: 0.02

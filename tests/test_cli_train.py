@@ -96,7 +96,7 @@ def test_bad_override_and_profile(capsys, in_tmp, tiny_dataset):
 
 def test_resume_without_a_killed_run(capsys, in_tmp, tiny_dataset):
     rc, _, err = run_cli(capsys, "run", "--model", "alexnet_depth", "--data", tiny_dataset, "--resume", *SETS)
-    assert rc == 2 and "no unfinished run" in err
+    assert rc == 2 and "no unfinished run with a checkpoint" in err
 
 
 # ---------------------------------------------------------------------------------------------- evaluate
@@ -194,7 +194,15 @@ def test_predict_bad_queries(capsys, tmp_path, tiny_run, tiny_dataset, test_spli
     assert rc == 2 and "reads depth: pass --depth" in err
     rc, _, err = run_cli(capsys, *base, "--depth", tiny_dataset / r.depth_path, "--point", "5000,1")
     assert rc == 2 and "outside the" in err
-    rc, _, err = run_cli(capsys, *base[:3], tmp_path / "none.ckpt", *base[3:])
+    rc, _, err = run_cli(capsys, *base[:2], tmp_path / "none.ckpt", *base[3:])
     assert rc == 2 and "checkpoint not found" in err
     rc, _, err = run_cli(capsys, *base, "--box", "50,10,10,60")
     assert rc == 2 and "X0 < X1" in err
+
+
+def test_default_dataset_is_built_on_first_use(capsys, in_tmp):
+    """Without --data, `run` builds data/forscene-procedural in the current folder (here 3 scenes, which with
+    seed 0 fall in test, test, train: the run then stops with a clear message about the empty val split)."""
+    rc, _, err = run_cli(capsys, "run", "--model", "alexnet", "--no-progress", *SETS, "--set", "default_scenes=3")
+    assert (in_tmp / "data" / "forscene-procedural" / "manifest.json").is_file()
+    assert rc == 2 and "val split has no pushes" in err

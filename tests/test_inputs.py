@@ -13,14 +13,17 @@ import torch
 from benchmark.dataset import DatasetError, labels_of, load_manifest, load_pushes
 from benchmark.directions import NUM_CLASSES, SEQUENCE_LENGTH, STOP
 from benchmark.force_image import azimuth_from_colour, box_masks, force_images, rgb_to_hsv
+from benchmark.directions import CLASS_NAMES, DIRECTIONS
 from benchmark.inputs import (
     IMAGENET_MEAN,
     IMAGENET_STD,
+    MIRRORED_CLASS,
     ForSceneDataModule,
     InputCache,
     InputConfig,
     class_weights,
     make_model_inputs,
+    mirror_,
 )
 
 SIZE = (64, 64)
@@ -175,3 +178,48 @@ def test_empty_split_is_a_clear_error(tiny_dataset, tmp_path):
     dm = ForSceneDataModule(copy, InputConfig(size=SIZE))
     with pytest.raises(DatasetError, match="val split has no pushes"):
         dm.setup("fit")
+
+
+def test_mirrored_classes_are_the_directions_reflected_in_x():
+    for k in range(STOP):
+        mirrored = DIRECTIONS[k] * np.array([-1.0, 1.0, 1.0])
+        assert np.allclose(DIRECTIONS[MIRRORED_CLASS[k]], mirrored)
+    assert MIRRORED_CLASS[STOP] == STOP
+    assert CLASS_NAMES[MIRRORED_CLASS[CLASS_NAMES.index("right-away")]] == "left-away"
+    np.testing.assert_array_equal(MIRRORED_CLASS[MIRRORED_CLASS], np.arange(NUM_CLASSES))
+
+
+def test_mirror_augmentation_flips_the_whole_push(dm):
+    split = dm.splits["test"]
+    rows = list(range(min(8, len(split))))
+    raw = split.__getitems__(rows)
+    flipped = split.__getitems__(rows)
+    flip = torch.tensor([True, False] * (len(rows) // 2) + [True] * (len(rows) % 2))
+    mirror_(flipped, flip)
+    a, b = make_model_inputs(raw, depth=True), make_model_inputs(flipped, depth=True)
+    f, k = flip, ~flip
+    torch.testing.assert_close(b["image"][f], a["image"][f].flip(3), atol=1e-5, rtol=0)  # RGB, M, depth mirrored
+    torch.testing.assert_close(b["image"][k], a["image"][k])
+    value_a, value_b = a["force_image"].amax(1), b["force_image"].amax(1)  # the blob: mirrored position
+    torch.testing.assert_close(value_b[f], value_a[f].flip(2), atol=1e-5, rtol=0)
+    assert torch.equal(b["labels"][f], torch.from_numpy(MIRRORED_CLASS)[a["labels"][f]])
+    az = split.azimuth[rows][f.numpy()]
+    np.testing.assert_allclose(flipped["azimuth"][f].numpy(), (180.0 - az) % 360.0, atol=1e-4)
+    mirror_(flipped, flip)  # twice: the original
+    for key in ("rgb", "depth", "box", "impact", "labels"):
+        torch.testing.assert_close(flipped[key], raw[key], atol=1e-4, rtol=0)
+    np.testing.assert_allclose(np.cos(np.radians(flipped["azimuth"].numpy())), np.cos(np.radians(raw["azimuth"].numpy())), atol=1e-5)
+
+
+def test_training_split_mirrors_only_when_asked(tiny_dataset):
+    dm = ForSceneDataModule(tiny_dataset, InputConfig(size=SIZE, batch_size=8, hflip=True, seed=0))
+    dm.setup("fit")
+    assert dm.splits["train"].rng is not None and dm.splits["val"].rng is None and dm.splits["test"].rng is None
+    split = dm.splits["train"]
+    rows = list(range(len(split)))
+    labels = split.__getitems__(rows)["labels"].numpy()
+    truth = split.labels
+    mirrored = MIRRORED_CLASS[truth]
+    assert ((labels == truth) | (labels == mirrored)).all(axis=1).all()
+    changed = ~(truth == mirrored).all(axis=1)
+    assert 0 < ((labels != truth).any(axis=1) & changed).sum() < changed.sum()  # about half flipped

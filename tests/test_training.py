@@ -12,7 +12,7 @@ import torch
 from baselines.registry import list_models
 from benchmark.cli_errors import ConfigError
 from benchmark.directions import NUM_CLASSES, SEQUENCE_LENGTH, STOP
-from benchmark.inputs import ForSceneDataModule, InputConfig, make_model_inputs
+from benchmark.inputs import ForSceneDataModule, InputConfig
 from benchmark.training import (
     RunConfig,
     build_trainer,
@@ -148,19 +148,26 @@ def test_fast_dev_run_every_registered_model(name, tiny_dataset):
 
 
 def test_overfits_32_training_pushes(tiny_dataset):
-    """The whole pipeline (cache, force images, masks, loss, optimiser) can fit 32 pushes exactly."""
+    """The whole pipeline (cache, force images, masks, loss, optimiser, Lightning loop) fits 32 pushes.
+
+    A narrow AlexNet (fc6 / fc7 256, 256 hidden units) with dropout off: memorising is the point here.
+    """
     set_determinism(0, threads=2)
-    steps = 150
-    config = tiny_config("alexnet", batch_size=32, max_steps=steps, optimizer="adamw", lr=2e-3, lr_final=2e-4,
-                         weight_decay=0.0, val_every_n_epochs=10_000)
-    dm = data_module(tiny_dataset, config, train_limit=32)
+    steps = 250
+    config = tiny_config("alexnet", batch_size=32, max_steps=steps, optimizer="adamw", lr=1e-3, lr_final=1e-4,
+                         weight_decay=0.0, class_weight_power=0.0, force_sigma_min_px=2.0, val_every_n_epochs=10_000,
+                         model_kwargs={"hidden": 256, "fc_width": 256, "input_init_std": 0.02})
+    dm = data_module(tiny_dataset, config, train_limit=32, force_sigma_min_px=2.0)
     assert len(dm.splits["train"]) == 32
-    recipe = make_recipe(config, dm.class_weights())
+    recipe = make_recipe(config, dm.class_weights(config.class_weight_power))
+    for m in recipe.modules():
+        if isinstance(m, torch.nn.Dropout):
+            m.p = 0.0
     trainer = build_trainer(config, None, progress=False, limit_val_batches=0)
     trainer.fit(recipe, datamodule=dm)
     assert trainer.global_step == steps
     recipe.eval()
-    batch = make_model_inputs(dm.splits["train"].__getitems__(list(range(32))), depth=False)
+    batch = dm.on_after_batch_transfer(dm.splits["train"].__getitems__(list(range(32))), 0)
     with torch.no_grad():
         preds = recipe.model.predict(batch)
     exact = (preds == batch["labels"]).all(dim=1).float().mean().item()
