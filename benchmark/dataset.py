@@ -293,7 +293,7 @@ def _run_one(scene_id: str) -> dict:
     return build_shard(w["source"], scene_id, w["config"], w["out"], w["digest"])
 
 
-def check_output_folder(out: Path, source: SceneSource, digest: str) -> None:
+def check_output_folder(out: Path, digest: str) -> None:
     """Refuse to build into a folder that holds a dataset of another format version or other parameters."""
     manifest = out / "manifest.json"
     if manifest.exists():
@@ -318,7 +318,7 @@ def build_dataset(source: SceneSource, out: str | os.PathLike, config: BuildConf
     """Build (or resume) a dataset; returns the manifest."""
     out = Path(out)
     digest = build_digest(source, config)
-    check_output_folder(out, source, digest)
+    check_output_folder(out, digest)
     scenes_dir = out / "scenes"
     scenes_dir.mkdir(parents=True, exist_ok=True)
     for stale in scenes_dir.glob(".tmp-*"):  # left by a killed build: never read as valid

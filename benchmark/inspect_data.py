@@ -40,7 +40,8 @@ def format_info(info: dict) -> str:
         f"scenes    {c['scenes']}  by split {c.get('scenes_by_split', {})}",
         f"pushes    {c['pushes']}  by split {c.get('pushes_by_split', {})}",
         f"objects   {c.get('objects', 0)} in scenes, {c.get('pushable', 0)} pushable, "
-        f"{c.get('unstable', 0)} unstable while settling (not pushed), {c.get('invisible', 0)} not visible",
+        f"{c.get('unstable', 0)} unstable while settling (not pushed), {c.get('invisible', 0)} not visible, "
+        f"{c.get('not_chosen', 0)} over the per-scene cap",
         f"no motion {info['no_motion_share']:.1%} of pushes;  distinct sequence patterns {info['distinct_patterns']}",
         "",
         "sequence length (1 = no motion):",

@@ -98,8 +98,6 @@ class Simulator:
     def _call(self, fn, *args, **kwargs):
         return fn(*args, physicsClientId=self.client, **kwargs)
 
-    _extra_engine_parameters: dict = {}
-
     def _build(self) -> None:
         p, c = self.p, self.config
         self._call(p.resetSimulation)
@@ -110,7 +108,6 @@ class Simulator:
             numSubSteps=c.substeps if c.substeps > 1 else 0,
             numSolverIterations=c.solver_iterations,
             deterministicOverlappingPairs=1,
-            **self._extra_engine_parameters,
         )
         layout = self.scene.layout
         floor_z = layout.floor_z if layout is not None else 0.0
