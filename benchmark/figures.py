@@ -88,8 +88,7 @@ def relaxed_curves(curves: dict[str, dict], out_dir) -> tuple[Path, Path]:
         ax.legend(fontsize=8)
         fig.tight_layout()
         path = out_dir / name
-        fig.savefig(path)
-        plt.close(fig)
+        _save(plt, fig, path)
         paths.append(path)
     return paths[0], paths[1]
 
@@ -176,10 +175,16 @@ def sample_grid(samples: list[Sample], out, columns: int = 3) -> Path:
         image_ax.set_title(s.title, fontsize=7)
         motion_ax.set_title(text, fontsize=6, color="darkgreen" if ok else ("darkred" if s.truth is not None else "black"))
     fig.tight_layout()
-    out = Path(out)
+    return _save(plt, fig, Path(out))
+
+
+def _save(plt, fig, out: Path) -> Path:
+    """Write a figure as PNG atomically (temporary name, then rename) and close it."""
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out)
+    tmp = out.with_name(f".{out.stem}.tmp.png")
+    fig.savefig(tmp, format="png")
     plt.close(fig)
+    tmp.replace(out)
     return out
 
 
@@ -192,11 +197,7 @@ def draw_prediction(sample: Sample, out) -> Path:
     image_ax.set_title(sample.title or "query", fontsize=9)
     motion_ax.set_title("predicted: " + _names(sample.predicted), fontsize=8)
     fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out)
-    plt.close(fig)
-    return out
+    return _save(plt, fig, Path(out))
 
 
 def pick_samples(truth: np.ndarray, predicted: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
