@@ -24,15 +24,8 @@ TINY = dict(hidden=32, fc_width=64)
 
 
 @pytest.fixture(autouse=True)
-def _no_downloads(monkeypatch, tmp_path):
-    """Any weight download fails as if offline, and nothing is written outside tmp_path."""
-    monkeypatch.setenv("TORCH_HOME", str(tmp_path / "torch_home"))
-
-    def offline(url, *args, **kwargs):
-        raise URLError(f"offline test: refusing to fetch {url}")
-
-    monkeypatch.setattr(torchvision.models._api, "load_state_dict_from_url", offline)
-    monkeypatch.setattr(torch.hub, "load_state_dict_from_url", offline)
+def _no_downloads(offline):
+    """Every test here runs offline, TORCH_HOME in tmp (the ``offline`` fixture of conftest.py)."""
 
 
 def batch_for(name, batch_size=2, size=(64, 64)):
