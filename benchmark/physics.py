@@ -92,6 +92,7 @@ class Simulator:
         self.unstable: set[int] = set()  # object ids that moved while settling
         self.ignored_pairs: list[tuple[int, int]] = []  # object id pairs that overlap at rest
         self._state: int | None = None
+        self._dynamics: dict[int, tuple[float, np.ndarray]] = {}  # body id -> (mass, local inertia diagonal)
         self._build()
 
     # ---- construction ---------------------------------------------------------------------------------------
@@ -156,6 +157,8 @@ class Simulator:
             angularDamping=c.angular_damping,
             collisionMargin=c.collision_margin,
         )
+        info = self._call(p.getDynamicsInfo, body, -1)
+        self._dynamics[body] = (info[0], np.array(info[2]))  # mass, local inertia diagonal: fixed once built
         return body
 
     def _ignore_overlapping_pairs(self) -> None:
@@ -199,18 +202,16 @@ class Simulator:
         tick cap.
         """
         p, c = self.p, self.config
-        if object_id not in self.body_of:
-            known = ", ".join(map(str, sorted(self.body_of)))
-            raise KeyError(f"scene {self.scene.scene_id!r}: no object with id {object_id} (ids: {known})")
+        self.scene.object(object_id)  # a SceneError naming the known ids if there is no such object
         self._call(p.restoreState, self._state)
         body = self.body_of[object_id]
         position = np.zeros((c.max_ticks, 3))
         orientation = np.zeros((c.max_ticks, 4))
         linear = np.zeros((c.max_ticks, 3))
         angular = np.zeros((c.max_ticks, 3))
-        mass = self._call(p.getDynamicsInfo, body, -1)[0]
-        if mass > 0:  # an immovable body (mass 0) takes no impulse
-            self._apply_impulse(body, mass, np.asarray(point, float), np.asarray(impulse, float))
+        if self._dynamics[body][0] > 0:  # an immovable body (mass 0) takes no impulse
+            lin, ang = self.velocities_after_impulse(body, np.asarray(point, float), np.asarray(impulse, float))
+            self._call(p.resetBaseVelocity, body, lin, ang)
         rested = False
         n = 0
         step, get_pose, get_velocity = p.stepSimulation, p.getBasePositionAndOrientation, p.getBaseVelocity
@@ -229,16 +230,12 @@ class Simulator:
                 break
         return Trajectory(position[:n], orientation[:n], linear[:n], angular[:n], rested)
 
-    def _apply_impulse(self, body: int, mass: float, point: np.ndarray, impulse: np.ndarray) -> None:
-        lin, ang = self.velocities_after_impulse(body, mass, point, impulse)
-        self._call(self.p.resetBaseVelocity, body, lin, ang)
-
-    def velocities_after_impulse(self, body: int, mass: float, point: np.ndarray, impulse: np.ndarray):
+    def velocities_after_impulse(self, body: int, point: np.ndarray, impulse: np.ndarray):
         """Linear and angular velocity of ``body`` right after ``impulse`` at ``point`` (lists, world frame)."""
         p = self.p
+        mass, inertia_local = self._dynamics[body]
         pos, orn = self._call(p.getBasePositionAndOrientation, body)
         lin, ang = self._call(p.getBaseVelocity, body)
-        inertia_local = np.array(self._call(p.getDynamicsInfo, body, -1)[2])
         R = np.array(self._call(p.getMatrixFromQuaternion, orn)).reshape(3, 3)
         inertia_world_inv = R @ np.diag(1.0 / inertia_local) @ R.T
         r = point - np.array(pos)

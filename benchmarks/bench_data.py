@@ -63,8 +63,8 @@ def bench_simulation(n_scenes: int, rounds: int, config: BuildConfig) -> dict:
             starts = []  # the velocities right after each impulse, from the settled state
             for q in pushes:
                 p.restoreState(sim._state, physicsClientId=cid)
-                starts.append(sim.velocities_after_impulse(sim.body_of[q.object_id], config.physics.mass,
-                                                           np.asarray(q.point), np.asarray(q.impulse)))
+                starts.append(sim.velocities_after_impulse(sim.body_of[q.object_id], np.asarray(q.point),
+                                                           np.asarray(q.impulse)))
             best_ours, best_raw = np.inf, np.inf
             for _ in range(rounds):  # interleaved: both see the same machine load
                 t = time.perf_counter()
