@@ -20,7 +20,7 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)
-	$(BIN)/python benchmarks/bench_data.py
-	$(BIN)/python benchmarks/bench_sunrgbd.py
-	$(BIN)/python benchmarks/bench_evaluator.py
-	$(BIN)/python benchmarks/bench_training.py
+	$(BIN)/python speed/bench_data.py
+	$(BIN)/python speed/bench_sunrgbd.py
+	$(BIN)/python speed/bench_evaluator.py
+	$(BIN)/python speed/bench_training.py

@@ -26,9 +26,10 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import nn
 
-from baselines.registry import register_model, terminate_at_stop
+from benchmark.labels.directions import terminate
+from benchmark.registry import register_model
 from baselines.towers import ALEXNET_FC_WIDTH, EXTRA_CHANNEL_STD, ForceTower, ImageTower
-from benchmark.directions import NUM_CLASSES, SEQUENCE_LENGTH
+from benchmark.labels.directions import NUM_CLASSES, SEQUENCE_LENGTH
 
 
 @dataclass
@@ -106,7 +107,7 @@ class CnnRnn(nn.Module):
 
         Leaves train / eval mode to the caller (call ``model.eval()`` first for deterministic dropout).
         """
-        return terminate_at_stop(self(batch).argmax(dim=-1))
+        return terminate(self(batch).argmax(dim=-1))
 
     def extra_repr(self) -> str:
         return ", ".join(f"{k}={v!r}" for k, v in asdict(self.config).items())
@@ -120,22 +121,23 @@ def _factory(image_tower: str, depth: bool):
 
 
 _TINY = dict(hidden=32, fc_width=64)  # a fast variant for smoke tests (same graph, narrow fc6/fc7 and RNN)
+_PRETRAINED = dict(fc_width=ALEXNET_FC_WIDTH)  # pretrained towers keep AlexNet's 4096-wide fc6 / fc7
 _IN = ("rgb", "mask", "force_image")
 _IN_D = ("rgb", "mask", "depth", "force_image")
 
 alexnet = register_model(
     "alexnet", description="Ours w/ AlexNet: AlexNet RGB-M image tower + AlexNet force tower + ReLU RNN",
-    input_contract=_IN, tiny_kwargs=_TINY,
+    input_contract=_IN, tiny_kwargs=_TINY, pretrained_kwargs=_PRETRAINED,
 )(_factory("alexnet", False))
 alexnet_depth = register_model(
     "alexnet_depth", description="Ours w/ AlexNet + depth: RGB-M-D image tower, otherwise as alexnet",
-    input_contract=_IN_D, tiny_kwargs=_TINY,
+    input_contract=_IN_D, tiny_kwargs=_TINY, pretrained_kwargs=_PRETRAINED,
 )(_factory("alexnet", True))
 resnet = register_model(
     "resnet", description="Ours w/ ResNet-18: ResNet-18 RGB-M image tower + AlexNet force tower + ReLU RNN",
-    input_contract=_IN, tiny_kwargs=_TINY,
+    input_contract=_IN, tiny_kwargs=_TINY, pretrained_kwargs=_PRETRAINED,
 )(_factory("resnet18", False))
 resnet_depth = register_model(
     "resnet_depth", description="Ours w/ ResNet-18 + depth: RGB-M-D image tower, otherwise as resnet",
-    input_contract=_IN_D, tiny_kwargs=_TINY,
+    input_contract=_IN_D, tiny_kwargs=_TINY, pretrained_kwargs=_PRETRAINED,
 )(_factory("resnet18", True))

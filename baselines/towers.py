@@ -21,14 +21,11 @@ from pathlib import Path
 
 import torch
 from torch import nn
+from benchmark.errors import PretrainedWeightsError
 
 TOWER_ARCHS = ("alexnet", "resnet18")
 EXTRA_CHANNEL_STD = 0.01  # std of the N(0, std) init of the first conv's filters on M (and depth)
 ALEXNET_FC_WIDTH = 4096  # fc6 / fc7 width of AlexNet; the tower's output size
-
-
-class PretrainedWeightsError(RuntimeError):
-    """Pretrained weights could not be obtained or do not fit the network."""
 
 
 # ------------------------------------------------------------------------------------ pretrained weights

@@ -7,12 +7,12 @@ beside its database file; any other URI (a tracking server) keeps the server's a
 
 Every run of ``forscene-bench run`` holds (experiment ``forscene-bench``):
 
-* params: the resolved :class:`benchmark.training.RunConfig`, flattened (``model_kwargs.hidden`` ...);
+* params: the resolved :class:`benchmark.train.recipe.RunConfig`, flattened (``model_kwargs.hidden`` ...);
 * tags: ``dataset.checksum``, ``dataset.format_version``, ``dataset.path``, ``package.version``,
   ``git.commit`` (``None`` outside a git checkout), ``seed``, ``hardware`` (+ ``hardware.*`` details),
   ``forscene.model``, ``forscene.profile``, ``forscene.run_dir``;
 * metrics: ``train/loss`` and ``lr`` per epoch, ``val/*`` after each validation, ``test/*`` (every key of
-  :func:`benchmark.evaluate.evaluate`) and ``baseline/*`` (the most-frequent-sequence baseline) at the end;
+  :func:`benchmark.eval.metrics.evaluate`) and ``baseline/*`` (the most-frequent-sequence baseline) at the end;
 * artifacts: ``config.yaml``, ``checkpoints/best.ckpt``, ``predictions/test_predictions.parquet``,
   ``figures/fig5a_knear.png``, ``figures/fig5b_edit.png``, ``figures/fig6_samples.png``,
   ``metrics/test_metrics.json``.

@@ -1,4 +1,4 @@
-"""The `run`, `evaluate`, `predict` and `models` commands through `benchmark.cli.main`: output and exit codes."""
+"""The `run`, `evaluate`, `predict` and `models` commands through `benchmark.cli.app`: output and exit codes."""
 
 from __future__ import annotations
 
@@ -11,10 +11,10 @@ import sys
 import pandas as pd
 import pytest
 
-from baselines.registry import list_models
+from benchmark.registry import list_models
 from benchmark import cli
-from benchmark.dataset import labels_of, load_pushes
-from benchmark.directions import CLASS_NAMES, describe
+from benchmark.data.build import labels_of, load_pushes
+from benchmark.labels.directions import CLASS_NAMES, describe
 from conftest import tiny_sets
 
 SETS = sum((["--set", s] for s in tiny_sets()), [])
@@ -27,7 +27,7 @@ def run_cli(capsys, *argv):
 
 
 def test_cli_stays_import_light():
-    code = "import sys, benchmark.cli, benchmark.cli_train; benchmark.cli.build_parser(); print(sorted(m for m in ('torch', 'mlflow', 'pytorch_lightning') if m in sys.modules))"
+    code = "import sys, benchmark.cli, benchmark.cli.train; benchmark.cli.app.build_parser(); print(sorted(m for m in ('torch', 'mlflow', 'pytorch_lightning') if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -14,11 +13,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from benchmark.dataset import (
-    FORMAT_VERSION, LABEL_COLUMNS, PUSH_COLUMNS, BuildConfig, DatasetError, build_dataset, load_manifest, load_pushes,
-)
-from benchmark.directions import DIRECTIONS, STOP, label_sequence
-from benchmark.sources import SPLIT_COUNTS, ProceduralSource, hash_split
+from benchmark.data.build import FORMAT_VERSION, LABEL_COLUMNS, PUSH_COLUMNS, BuildConfig, build_dataset, load_manifest, load_pushes
+from benchmark.errors import DatasetError
+from benchmark.labels.directions import DIRECTIONS, STOP, label_sequence
+from benchmark.scenes.sources import SPLIT_COUNTS, ProceduralSource, hash_split
 
 SCENES = 3
 
@@ -114,7 +112,7 @@ def test_split_is_a_pure_function_in_the_paper_proportions():
 def test_resume_after_a_kill_equals_an_uninterrupted_build(built, tmp_path):
     out, manifest = built
     target = tmp_path / "killed"
-    code = ("import sys; from benchmark.dataset import *; from benchmark.sources import ProceduralSource;"
+    code = ("import sys; from benchmark.data.build import *; from benchmark.scenes.sources import ProceduralSource;"
             f"build_dataset(ProceduralSource(scenes={SCENES}), sys.argv[1], BuildConfig(seed=0), progress=False)")
     proc = subprocess.Popen([sys.executable, "-c", code, str(target)], cwd=Path(__file__).parents[1])
     deadline = time.time() + 120
@@ -130,7 +128,7 @@ def test_resume_after_a_kill_equals_an_uninterrupted_build(built, tmp_path):
 
 
 def test_a_crash_mid_shard_leaves_nothing_that_reads_as_valid(built, tmp_path, monkeypatch):
-    import benchmark.dataset as ds
+    import benchmark.data.build as ds
 
     out, manifest = built
     target = tmp_path / "crash"

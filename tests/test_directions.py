@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from benchmark.directions import (
+from benchmark.labels.directions import (
     CLASS_NAMES, DEFAULT_STOP_SPEED, DIRECTIONS, NUM_CLASSES, SEQUENCE_LENGTH, STOP, describe, label_sequence,
     pad, quantise, sequence_length,
 )

@@ -9,8 +9,8 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from benchmark.directions import DIRECTIONS, STOP
-from benchmark.evaluate import (
+from benchmark.labels.directions import DIRECTIONS, STOP
+from benchmark.eval.metrics import (
     EDIT_KS,
     KNEAR_KS,
     LENGTHS,

@@ -1,4 +1,4 @@
-"""Force image and mask encodings (benchmark.force_image): colour wheel, blob sigma and place, box mask."""
+"""Force image and mask encodings (benchmark.inputs.force_image): colour wheel, blob sigma and place, box mask."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import time
 import numpy as np
 import pytest
 
-from benchmark import force_image as fi
+from benchmark.inputs import force_image as fi
 
 SRC = (427, 561)  # (H, W) of a Kinect v1 frame
 

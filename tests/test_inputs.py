@@ -10,11 +10,12 @@ import numpy as np
 import pytest
 import torch
 
-from benchmark.dataset import DatasetError, labels_of, load_manifest, load_pushes
-from benchmark.directions import NUM_CLASSES, SEQUENCE_LENGTH, STOP
-from benchmark.force_image import azimuth_from_colour, box_masks, force_images, rgb_to_hsv
-from benchmark.directions import CLASS_NAMES, DIRECTIONS
-from benchmark.inputs import (
+from benchmark.data.build import labels_of, load_manifest, load_pushes
+from benchmark.errors import DatasetError
+from benchmark.labels.directions import NUM_CLASSES, SEQUENCE_LENGTH, STOP
+from benchmark.inputs.force_image import azimuth_from_colour, box_masks, force_images, rgb_to_hsv
+from benchmark.labels.directions import CLASS_NAMES, DIRECTIONS
+from benchmark.inputs.datamodule import (
     IMAGENET_MEAN,
     IMAGENET_STD,
     MIRRORED_CLASS,

@@ -10,15 +10,10 @@ import torchvision
 
 import baselines
 from baselines import cnn_rnn, towers
-from baselines.registry import (
-    UnknownModelError,
-    create_model,
-    example_batch,
-    list_models,
-    model_info,
-    terminate_at_stop,
-)
-from benchmark.directions import NUM_CLASSES, SEQUENCE_LENGTH, STOP
+from benchmark.labels.directions import terminate
+from benchmark.registry import create_model, example_batch, list_models, model_info
+from benchmark.errors import UnknownModelError
+from benchmark.labels.directions import NUM_CLASSES, SEQUENCE_LENGTH, STOP
 
 TINY = dict(hidden=32, fc_width=64)
 
@@ -54,7 +49,7 @@ def test_every_registered_model_shapes(name):
     assert features.ndim == 2 and features.shape[0] == 2
     labels = model.predict(batch)
     assert labels.shape == (2, SEQUENCE_LENGTH) and labels.dtype == torch.int64
-    assert torch.equal(labels, terminate_at_stop(labels))
+    assert torch.equal(labels, terminate(labels))
     assert ((labels >= 0) & (labels < NUM_CLASSES)).all()
     assert isinstance(info["num_params"], int) and info["num_params"] > 0
     assert info["description"]
@@ -136,9 +131,9 @@ def test_greedy_decoding_stops_at_stop():
     assert labels[1].tolist() == [3] * SEQUENCE_LENGTH
 
 
-def test_terminate_at_stop():
+def test_terminate():
     labels = torch.tensor([[1, STOP, 2, 3, STOP, 4], [STOP, 1, 1, 1, 1, 1], [0, 1, 2, 3, 4, 5]])
-    assert terminate_at_stop(labels).tolist() == [
+    assert terminate(labels).tolist() == [
         [1, STOP, STOP, STOP, STOP, STOP], [STOP] * 6, [0, 1, 2, 3, 4, 5]
     ]
 

@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from benchmark.directions import STOP, label_sequence
-from benchmark.physics import PhysicsConfig, Simulator
-from benchmark.scene import Box, Camera, Layout, Scene, SceneObject, load_scene
+from benchmark.labels.directions import STOP, label_sequence
+from benchmark.sim.physics import PhysicsConfig, Simulator
+from benchmark.scenes.model import Box, Camera, Layout, Scene, SceneObject, load_scene
 
 FIGURE2 = Path(__file__).parent / "scenes" / "figure2.json"
 DOWNWARD = set(range(8, 17))  # the 45-degree-below directions and straight down

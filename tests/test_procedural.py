@@ -8,9 +8,9 @@ import time
 import numpy as np
 import pytest
 
-from benchmark.categories import KNOWN_CATEGORIES, PUSHED, PUSHED_CATEGORIES
-from benchmark.procedural import SIZE_PRIORS, ProceduralConfig, generate_scene, supporter_of
-from benchmark.scene import Scene
+from benchmark.scenes.categories import KNOWN_CATEGORIES, PUSHED, PUSHED_CATEGORIES
+from benchmark.scenes.procedural import SIZE_PRIORS, ProceduralConfig, generate_scene, supporter_of
+from benchmark.scenes.model import Scene
 
 N_SCENES = 40
 
@@ -132,7 +132,7 @@ def test_json_round_trip(scenes, tmp_path):
         assert back.to_dict() == d
     s = scenes[0]
     s.save(tmp_path / "scene.json")
-    from benchmark.scene import load_scene
+    from benchmark.scenes.model import load_scene
 
     assert load_scene(tmp_path / "scene.json").to_dict() == s.to_dict()
 
@@ -258,7 +258,7 @@ def test_generation_is_fast():
 def test_visible_pushable_objects():
     """At least ~4 pushable objects visible (some pixels in the instance mask) in a typical scene."""
     pytest.importorskip("pybullet")
-    from benchmark.render import Renderer
+    from benchmark.sim.render import Renderer
 
     counts = []
     with Renderer() as r:

@@ -7,9 +7,9 @@ import pytest
 
 pytest.importorskip("pybullet")
 
-from benchmark.procedural import generate_scene  # noqa: E402
-from benchmark.render import Renderer, RenderResult, gl_matrices  # noqa: E402
-from benchmark.scene import Box, Camera, Layout, Scene, SceneObject, rotation_from_angles  # noqa: E402
+from benchmark.scenes.procedural import generate_scene  # noqa: E402
+from benchmark.sim.render import Renderer, RenderResult, gl_matrices  # noqa: E402
+from benchmark.scenes.model import Box, Camera, Layout, Scene, SceneObject, rotation_from_angles  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -147,7 +147,7 @@ def test_two_renderers_in_one_process(renderer):
 
 
 def test_world_resets_do_not_change_pictures(renderer):
-    from benchmark.render import RenderConfig
+    from benchmark.sim.render import RenderConfig
 
     s = generate_scene("t", np.random.default_rng(4))
     with Renderer(RenderConfig(reset_every=1)) as other:

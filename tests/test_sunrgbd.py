@@ -13,15 +13,12 @@ import cv2
 import numpy as np
 import pytest
 
-from benchmark.categories import PUSHED
-from benchmark.directions import STOP, label_sequence
-from benchmark.forces import ForceConfig, ray_box, sample_pushes
-from benchmark.scene import Box
-from benchmark.sunrgbd import (
-    SkipScene, SunRgbdError, SunRgbdSource, SupportConfig, apply_support, box_from_polygon,
-    box_instances, decode_depth, encode_depth, export_scene, find_scene_folders, load_images,
-    normalise_split_path, read_scene, read_split_file,
-)
+from benchmark.scenes.categories import PUSHED
+from benchmark.labels.directions import STOP, label_sequence
+from benchmark.labels.forces import ForceConfig, ray_box, sample_pushes
+from benchmark.scenes.model import Box
+from benchmark.scenes.sunrgbd.legacy import SkipScene, SunRgbdSource, SupportConfig, apply_support, box_from_polygon, box_instances, decode_depth, encode_depth, export_scene, find_scene_folders, load_images, normalise_split_path, read_scene, read_split_file
+from benchmark.errors import SunRgbdError
 
 FIXTURES = Path(__file__).resolve().parents[2] / "shared" / "fixtures" / "sunrgbd"
 SCENE_REL = Path("kv1") / "b3dodata" / "img_0063"
@@ -44,8 +41,8 @@ def fixture_raw():
 
 
 def _procedural(n: int, seed: int = 0):
-    from benchmark.dataset import scene_rng
-    from benchmark.sources import ProceduralSource
+    from benchmark.data.build import scene_rng
+    from benchmark.scenes.sources import ProceduralSource
 
     source = ProceduralSource(scenes=n)
     return [source.load(sid, scene_rng(seed, sid).spawn(2)[0]) for sid in source.scene_ids()]
@@ -207,7 +204,7 @@ def test_support_policy_on_the_fixture(fixture_raw, fixture_scene):
 
 
 def test_support_policy_stacks_and_floor_by_hand():
-    from benchmark.scene import Camera, Layout, Scene, SceneObject
+    from benchmark.scenes.model import Camera, Layout, Scene, SceneObject
 
     cam = Camera.look(64, 48, 50.0, [0, 0, 1.2], 10)
     objs = [
@@ -230,7 +227,7 @@ def test_support_policy_stacks_and_floor_by_hand():
 
 
 def test_support_policy_moves_boxes_out_of_walls():
-    from benchmark.scene import Camera, Layout, Scene, SceneObject
+    from benchmark.scenes.model import Camera, Layout, Scene, SceneObject
 
     cam = Camera.look(64, 48, 50.0, [0, 0, 1.2], 10)
     objs = [SceneObject(1, "cabinet", Box(np.array([0, 3.9, 0.4]), np.array([0.4, 0.2, 0.4]), 0.0)),  # 10 cm in
@@ -244,7 +241,7 @@ def test_support_policy_moves_boxes_out_of_walls():
 
 @needs_fixture
 def test_settled_fixture_stays_put_and_the_chair_moves_when_pushed(fixture_scene):
-    from benchmark.physics import PhysicsConfig, Simulator
+    from benchmark.sim.physics import PhysicsConfig, Simulator
 
     s = fixture_scene.scene
     with Simulator(s, PhysicsConfig()) as sim:
@@ -265,7 +262,7 @@ def test_settled_fixture_stays_put_and_the_chair_moves_when_pushed(fixture_scene
 
 @needs_fixture
 def test_without_the_policy_the_fixture_would_not_stay_put(fixture_raw):
-    from benchmark.physics import Simulator
+    from benchmark.sim.physics import Simulator
 
     with Simulator(fixture_raw.scene) as sim:
         assert {5, 7, 8} <= sim.unstable  # floating chair, books falling through their shelf
@@ -372,7 +369,7 @@ def test_export_is_atomic_and_refuses_to_overwrite(procedural_root, tmp_path, mo
     export_scene(im.scene, im.rgb, im.depth, tmp_path, overwrite=True)
     assert sorted(_tree(tmp_path)) == sorted(before)  # same files, no leftovers
     # a failure half-way leaves neither the scene folder nor a temporary one
-    import benchmark.sunrgbd as mod
+    import benchmark.scenes.sunrgbd.legacy as mod
 
     def broken(*a, **k):
         raise OSError("disk full")
@@ -455,7 +452,7 @@ def test_bad_object_entries_are_dropped_and_counted(tmp_path, edit, reason, kept
 
 @needs_fixture
 def test_unknown_name_is_an_obstacle_never_pushed(tmp_path):
-    from benchmark.dataset import BuildConfig, simulate_scene
+    from benchmark.data.build import BuildConfig, simulate_scene
 
     folder = _copy_scene(tmp_path)
     _edit_objects(folder, lambda objs: objs[4].update(name="Flux Capacitor:2"))
@@ -482,8 +479,8 @@ def test_root_without_scenes_is_a_clear_error(tmp_path):
 # ---- end to end -----------------------------------------------------------------------------------------------
 @needs_fixture
 def test_build_dataset_from_a_sunrgbd_root(tmp_path, procedural_root):
-    from benchmark.dataset import BuildConfig, build_dataset, load_pushes
-    from benchmark.scene import load_scene
+    from benchmark.data.build import BuildConfig, build_dataset, load_pushes
+    from benchmark.scenes.model import load_scene
 
     root = tmp_path / "SUNRGBD"
     _copy_scene(root)
@@ -533,9 +530,9 @@ def test_cli_export_and_errors(tmp_path, capsys):
 
 def test_cli_export_from_a_dataset_folder(tmp_path):
     from benchmark.cli import main
-    from benchmark.dataset import BuildConfig, build_dataset
-    from benchmark.scene import load_scene
-    from benchmark.sources import ProceduralSource
+    from benchmark.data.build import BuildConfig, build_dataset
+    from benchmark.scenes.model import load_scene
+    from benchmark.scenes.sources import ProceduralSource
 
     ds = tmp_path / "ds"
     build_dataset(ProceduralSource(scenes=1), ds, BuildConfig(seed=1), workers=1, progress=False)

@@ -9,10 +9,10 @@ import pytorch_lightning as pl
 import yaml
 from mlflow.tracking import MlflowClient
 
-from benchmark.dataset import FORMAT_VERSION, load_manifest
-from benchmark.run import run_experiment
+from benchmark.data.build import FORMAT_VERSION, load_manifest
+from benchmark.train.run import run_experiment
 from benchmark.tracking import default_tracking_uri, resolve_tracking_uri
-from benchmark.training import resolve_config
+from benchmark.train.config import resolve_config
 from conftest import tiny_sets
 
 

@@ -9,20 +9,12 @@ import numpy as np
 import pytest
 import torch
 
-from baselines.registry import list_models
-from benchmark.cli_errors import ConfigError
-from benchmark.directions import NUM_CLASSES, SEQUENCE_LENGTH, STOP
-from benchmark.inputs import ForSceneDataModule, InputConfig
-from benchmark.training import (
-    RunConfig,
-    build_trainer,
-    flat_params,
-    make_recipe,
-    needs_depth,
-    resolve_config,
-    set_determinism,
-    weighted_sequence_loss,
-)
+from benchmark.registry import list_models
+from benchmark.errors import ConfigError
+from benchmark.labels.directions import NUM_CLASSES, SEQUENCE_LENGTH, STOP
+from benchmark.inputs.datamodule import ForSceneDataModule, InputConfig
+from benchmark.train.config import RunConfig, flat_params, resolve_config
+from benchmark.train.recipe import build_trainer, make_recipe, needs_depth, set_determinism, weighted_sequence_loss
 from conftest import TINY_SIZE
 
 TINY_KWARGS = {"hidden": 32, "fc_width": 64}

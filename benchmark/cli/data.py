@@ -1,0 +1,124 @@
+"""Sub-commands ``data build | info | show | export-sunrgbd`` and ``simulate`` (wired by ``benchmark.cli.app``).
+
+Import-light: the stages they drive (pybullet, the builder, the renderer) are imported inside the commands.
+"""
+
+from __future__ import annotations
+
+import json
+
+from benchmark.cli.args import parse_vector
+from benchmark.errors import UserError
+
+
+def cmd_data_build(args) -> int:
+    from benchmark.data.build import BuildConfig, build_dataset
+
+    if args.scenes is not None and args.scenes < 1:
+        raise UserError(f"--scenes: must be a positive integer, got {args.scenes}")
+    args.out = args.out or f"data/forscene-{args.source}"
+
+    if args.source == "procedural":
+        from benchmark.scenes.sources import ProceduralSource
+
+        source = ProceduralSource(scenes=200 if args.scenes is None else args.scenes)
+    elif args.source == "sunrgbd":
+        if args.root is None:
+            raise UserError("--source sunrgbd needs --root PATH (the SUN RGB-D folder)")
+        from benchmark.scenes.sunrgbd.legacy import SunRgbdSource
+
+        source = SunRgbdSource(args.root, split_file=args.split_file, limit=args.scenes)
+    else:  # argparse restricts the choices
+        raise UserError(f"unknown --source {args.source!r}")
+    manifest = build_dataset(source, args.out, BuildConfig(seed=args.seed), workers=args.workers,
+                             progress=not args.quiet)
+    c = manifest["counts"]
+    print(f"dataset {args.out}: {c['scenes']} scenes, {c['pushes']} pushes "
+          f"(by split {c['pushes_by_split']}), checksum {manifest['checksum'][:12]}")
+    if "build_report" in manifest:
+        print(json.dumps(manifest["build_report"], indent=1))
+    return 0
+
+
+def cmd_data_info(args) -> int:
+    from benchmark.data.info import dataset_info, format_info
+
+    print(format_info(dataset_info(args.dir)))
+    return 0
+
+
+def cmd_data_show(args) -> int:
+    from benchmark.data.show import show_sample
+
+    path = show_sample(args.dir, args.sample, args.out)
+    print(f"wrote {path}")
+    return 0
+
+
+def cmd_simulate(args) -> int:
+    import numpy as np
+
+    from benchmark.data.build import LabelConfig
+    from benchmark.labels.directions import describe, label_sequence
+    from benchmark.sim.physics import PhysicsConfig, Simulator
+    from benchmark.scenes.model import load_scene
+
+    scene = load_scene(args.scene)
+    obj = scene.object(args.object)
+    point = parse_vector(args.point, 3, "--point")
+    force = parse_vector(args.force, 3, "--force")
+    if args.level < 1:
+        raise UserError(f"--level: must be a positive integer, got {args.level}")
+    impulse = np.asarray(force) * args.level
+    labels_cfg = LabelConfig()
+    with Simulator(scene, PhysicsConfig()) as sim:
+        traj = sim.push(obj.id, point, impulse)
+        velocities = traj.sampled_velocities(labels_cfg.sample_ticks)
+        labels = label_sequence(velocities, labels_cfg.stop_speed)
+        result = {
+            "scene": scene.scene_id, "object": obj.id, "category": obj.category, "static": obj.immovable,
+            "unstable_while_settling": obj.id in sim.unstable,
+            "impulse": impulse.tolist(), "point": point,
+            "ticks": traj.ticks, "rested": traj.rested,
+            "sample_ticks": list(labels_cfg.sample_ticks),
+            "velocities": velocities.round(6).tolist(),
+            "labels": labels.tolist(), "names": describe(labels),
+            "final_position": traj.position[-1].round(6).tolist() if traj.ticks else None,
+        }
+    print(json.dumps(result, indent=1))
+    return 0
+
+
+def add_parsers(sub) -> None:
+    data = sub.add_parser("data", help="build and inspect datasets")
+    dsub = data.add_subparsers(dest="data_command", required=True)
+    b = dsub.add_parser("build", help="build (or resume) a dataset")
+    b.add_argument("--source", choices=["procedural", "sunrgbd"], default="procedural")
+    b.add_argument("--scenes", type=int, default=None,
+                   help="procedural: number of scenes (default 200); sunrgbd: at most this many (default all)")
+    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--workers", type=int, default=2)
+    b.add_argument("--out", default=None, help="dataset folder (default data/forscene-<source>)")
+    b.add_argument("--root", default=None, help="sunrgbd: the SUN RGB-D root folder")
+    b.add_argument("--split-file", default=None, help="sunrgbd: allsplit.mat (default: look under the root)")
+    b.add_argument("--quiet", action="store_true", help="no progress bar")
+    b.set_defaults(func=cmd_data_build)
+    i = dsub.add_parser("info", help="counts and histograms of a dataset")
+    i.add_argument("dir")
+    i.set_defaults(func=cmd_data_info)
+    s = dsub.add_parser("show", help="draw one push: image, box, force arrow, true motion, force image")
+    s.add_argument("dir")
+    s.add_argument("--sample", required=True, help="a push_id or a row number")
+    s.add_argument("--out", required=True, help="output PNG")
+    s.set_defaults(func=cmd_data_show)
+    from benchmark.cli import sunrgbd as cli_sunrgbd
+
+    cli_sunrgbd.add_parsers(dsub)
+
+    sim = sub.add_parser("simulate", help="push one object of a scene JSON and print the motion")
+    sim.add_argument("--scene", required=True)
+    sim.add_argument("--object", required=True, type=int)
+    sim.add_argument("--point", required=True, help="X,Y,Z impact point, world metres")
+    sim.add_argument("--force", required=True, help="FX,FY,FZ impulse, N s (multiplied by --level)")
+    sim.add_argument("--level", type=int, default=1)
+    sim.set_defaults(func=cmd_simulate)

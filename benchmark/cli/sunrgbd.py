@@ -1,0 +1,102 @@
+"""``forscene-bench data export-sunrgbd``: procedural scenes written in the SUN RGB-D folder layout.
+
+A user can then run a SUN RGB-D tool chain (ours: ``data build --source sunrgbd --root ROOT``) without the
+download. Wired into the command line by ``benchmark.cli`` through :func:`add_parsers`.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+HELP = "write procedural scenes in the SUN RGB-D folder layout (image/, depth/, annotation3Dfinal/, ...)"
+DESCRIPTION = """\
+Write scenes in the SUN RGB-D folder layout under ROOT/<source>/<scene_id>/: image/<id>.jpg, depth/<id>.png
+(16-bit millimetres rotated left by 3 bits, as SUN RGB-D stores them), intrinsics.txt, extrinsics/*.txt,
+annotation3Dfinal/index.json (the boxes), annotation3Dlayout/index.json (the room), annotation2Dfinal/index.json
+(each box's projected outline) and scene.txt. Each scene folder is written atomically. The world is moved so
+the camera is at the origin, as in SUN RGB-D. Read the result back with
+`forscene-bench data build --source sunrgbd --root ROOT`.
+
+SCENES is either
+  * a number N: generate and render N procedural scenes (ids proc-000000, ...), the same scenes and images
+    as `forscene-bench data build --scenes N --seed SEED` would make; or
+  * a dataset folder made by `forscene-bench data build`: its scenes are exported with the images it holds
+    (nothing is re-rendered)."""
+
+
+def add_parsers(data_subparsers) -> None:
+    """Add ``export-sunrgbd`` to the sub-commands of ``forscene-bench data``."""
+    p = data_subparsers.add_parser("export-sunrgbd", help=HELP, description=DESCRIPTION,
+                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("scenes", metavar="SCENES",
+                   help="a number of procedural scenes to generate, or a dataset folder built by `data build`")
+    p.add_argument("--out", required=True, metavar="ROOT", help="the SUN RGB-D-style root folder to write into")
+    p.add_argument("--seed", type=int, default=0, help="with a number of scenes: the dataset seed (default 0)")
+    p.add_argument("--overwrite", action="store_true", help="replace scene folders that already exist")
+    p.set_defaults(func=cmd_export_sunrgbd)
+
+
+def _scenes_from_dataset(folder: Path):
+    """(scene, rgb, depth metres) of every complete shard of a dataset folder, in scene order."""
+    import cv2
+    import numpy as np
+
+    from benchmark.data.build import load_manifest, read_shard_metadata
+    from benchmark.scenes.model import load_scene
+    from benchmark.errors import SunRgbdError
+
+    load_manifest(folder)  # a clear DatasetError for a folder that is not a complete dataset
+    shards = sorted(p for p in (folder / "scenes").iterdir() if p.is_dir() and not p.name.startswith("."))
+    for shard in shards:
+        if read_shard_metadata(shard) is None:
+            continue  # incomplete shard
+        scene = load_scene(shard / "scene.json")
+        rgb_path = shard / (scene.rgb or "rgb.png")
+        depth_path = shard / (scene.depth or "depth.png")
+        bgr = cv2.imread(str(rgb_path), cv2.IMREAD_COLOR)
+        depth_mm = cv2.imread(str(depth_path), cv2.IMREAD_UNCHANGED)
+        if bgr is None or depth_mm is None or depth_mm.dtype != np.uint16:
+            raise SunRgbdError(f"{shard}: cannot read {rgb_path.name} or a 16-bit {depth_path.name}")
+        yield scene, cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), depth_mm.astype(np.float32) / 1000.0
+
+
+def _scenes_generated(n: int, seed: int):
+    """(scene, rgb, depth) of the first ``n`` procedural scenes, exactly as ``data build`` makes them."""
+    from benchmark.data.build import scene_rng
+    from benchmark.scenes.sources import ProceduralSource
+
+    source = ProceduralSource(scenes=n)
+    for sid in source.scene_ids():
+        load_rng, _ = scene_rng(seed, sid).spawn(2)  # the builder's split of the scene's stream
+        images = source.load(sid, load_rng)
+        yield images.scene, images.rgb, images.depth
+
+
+def cmd_export_sunrgbd(args) -> int:
+    from benchmark.errors import UserError
+    from benchmark.scenes.sunrgbd.legacy import export_scene
+
+    target = Path(args.scenes)
+    if target.is_dir():
+        scenes = _scenes_from_dataset(target)
+    else:
+        try:
+            n = int(args.scenes)
+        except ValueError:
+            raise UserError(f"SCENES: {args.scenes!r} is neither a dataset folder nor a number of scenes") from None
+        if n < 1:
+            raise UserError(f"SCENES: the number of scenes must be positive, got {n}")
+        scenes = _scenes_generated(n, args.seed)
+    out = Path(args.out)
+    written = 0
+    for scene, rgb, depth in scenes:
+        folder = export_scene(scene, rgb, depth, out, folder=f"{scene.source or 'scenes'}/{scene.scene_id}",
+                              overwrite=args.overwrite)
+        written += 1
+        print(f"wrote {folder}")
+    if written == 0:
+        raise UserError(f"{target}: no complete scenes to export")
+    print(f"{written} scene(s) in the SUN RGB-D layout under {out}; read them back with "
+          f"`forscene-bench data build --source sunrgbd --root {out}`")
+    return 0

@@ -1,0 +1,273 @@
+"""Sub-commands ``run``, ``evaluate``, ``predict`` and ``models`` (wired by ``benchmark.cli``).
+
+Import-light: torch, Lightning and MLflow are imported inside the commands, so ``forscene-bench --help``
+stays fast.
+
+Predictions file (``forscene-bench evaluate --data DIR --predictions FILE``), for methods written outside
+this framework: CSV (``.csv``) or Parquet (``.parquet`` / ``.pq``), one row per *test* push of the dataset,
+columns ``push_id`` (the dataset's ids, ``pushes.parquet``) and ``pred_0`` .. ``pred_5`` (integer class
+indices 0-17, 17 = stop; labels after the first stop are ignored). Other columns are ignored. Every test
+push must appear exactly once; ``runs/<run_id>/predictions/test_predictions.parquet`` has this format.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+PRED_COLUMNS = [f"pred_{t}" for t in range(6)]
+
+
+def add_parsers(sub) -> None:
+    r = sub.add_parser("run", help="train a model, test it, log everything to MLflow",
+                       description="Train a registered model on a dataset (the default one is built on first use), "
+                                   "test it under the paper's criteria and record the run in MLflow.")
+    r.add_argument("--model", default="resnet_depth", help="a registered model (see `forscene-bench models`)")
+    r.add_argument("--data", default=None, help="dataset folder (default: data/forscene-procedural, built if missing)")
+    r.add_argument("--profile", default="quick", help="quick (CPU minutes, the default) | paper (GPU) | a YAML file")
+    r.add_argument("--seed", type=int, default=None, help="seed of everything (default: the profile's, 0)")
+    r.add_argument("--max-steps", type=int, default=None, help="optimiser steps (default: the profile's)")
+    r.add_argument("--pretrained", default=None, help="none | imagenet | PATH to a torchvision state dict")
+    r.add_argument("--tracking-uri", default=None, help="MLflow store (default: $MLFLOW_TRACKING_URI or sqlite:///runs/mlflow.db)")
+    r.add_argument("--runs-dir", default="runs", help="folder of run files and the default MLflow store (default: runs)")
+    r.add_argument("--resume", nargs="?", const="latest", default=None, metavar="RUN_ID",
+                   help="continue a killed run from its last checkpoint (default: the newest unfinished run of "
+                        "this model, profile, seed and dataset)")
+    r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config key (YAML value), e.g. --set batch_size=32 --set model_kwargs.hidden=256")
+    r.add_argument("--no-progress", action="store_true", help="no progress bars")
+    r.set_defaults(func=cmd_run)
+
+    e = sub.add_parser("evaluate", help="score a predictions file (any method) on a dataset's test split",
+                       description=__doc__.split("\n\n")[2])
+    e.add_argument("--data", required=True, help="dataset folder")
+    e.add_argument("--predictions", required=True, help="CSV or Parquet: push_id, pred_0..pred_5")
+    e.add_argument("--json", action="store_true", help="print all metrics as one JSON line too")
+    e.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("predict", help="what happens if...: predict the motion of one pushed object in an image")
+    p.add_argument("--checkpoint", required=True, help="a checkpoint of `forscene-bench run` (runs/<id>/checkpoints/best.ckpt)")
+    p.add_argument("--image", required=True, help="RGB image (PNG / JPEG)")
+    p.add_argument("--box", required=True, help="X0,Y0,X1,Y1 the object's 2D box, pixels")
+    p.add_argument("--point", required=True, help="U,V the impact pixel (column, row)")
+    p.add_argument("--azimuth", required=True, type=float, help="force azimuth, degrees (0 = +x right, 90 = away)")
+    p.add_argument("--level", required=True, type=int, help="force magnitude level, 1..n-levels")
+    p.add_argument("--n-levels", type=int, default=3, help="number of magnitude levels (the dataset's: 3)")
+    p.add_argument("--depth", default=None, help="depth PNG, uint16 millimetres (needed by the _depth models)")
+    p.add_argument("--out", default=None, help="output drawing PNG (default: <image stem>_prediction.png)")
+    p.set_defaults(func=cmd_predict)
+
+    m = sub.add_parser("models", help="list the registered models with their input contract and size")
+    m.set_defaults(func=cmd_models)
+
+
+# --------------------------------------------------------------------------------------------------- run
+
+
+def cmd_run(args) -> int:
+    from benchmark.train.run import run_experiment
+    from benchmark.train.config import resolve_config
+
+    config = resolve_config(args.model, args.profile,
+                            {"seed": args.seed, "max_steps": args.max_steps, "pretrained": args.pretrained,
+                             "data": args.data}, args.set)
+    _check_model(config.model)
+    result = run_experiment(config, tracking_uri=args.tracking_uri, runs_dir=args.runs_dir, resume=args.resume,
+                            progress=not args.no_progress)
+    import pandas as pd
+
+    with pd.option_context("display.width", 120, "display.max_columns", 10):
+        print(result.table().to_string())
+    print(f"steps {result.global_step}, wall time {result.wall_s:.0f} s")
+    print(f"MLflow run id: {result.run_id}")
+    print(f"run folder: {result.run_dir}   (tracking URI {result.tracking_uri})")
+    return 0
+
+
+def _check_model(name: str) -> None:
+    from benchmark.registry import model_info
+
+    model_info(name)  # UnknownModelError lists the known ones
+
+
+# ---------------------------------------------------------------------------------------------- evaluate
+
+
+def read_predictions(path) -> "object":
+    """A predictions file as a pandas DataFrame with push_id and pred_0..pred_5 (PredictionsError otherwise)."""
+    import pandas as pd
+
+    from benchmark.errors import PredictionsError
+
+    path = Path(path)
+    if not path.is_file():
+        raise PredictionsError(f"{path}: predictions file not found")
+    suffix = path.suffix.lower()
+    try:
+        if suffix == ".csv":
+            df = pd.read_csv(path)
+        elif suffix in (".parquet", ".pq"):
+            df = pd.read_parquet(path)
+        else:
+            raise PredictionsError(f"{path}: unknown predictions format {suffix!r}; use .csv or .parquet")
+    except PredictionsError:
+        raise
+    except Exception as e:
+        raise PredictionsError(f"{path}: unreadable predictions file ({e})") from None
+    missing = [c for c in ["push_id", *PRED_COLUMNS] if c not in df.columns]
+    if missing:
+        raise PredictionsError(f"{path}: missing columns {missing}; expected push_id, {', '.join(PRED_COLUMNS)}")
+    dup = df["push_id"][df["push_id"].duplicated()]
+    if len(dup):
+        raise PredictionsError(f"{path}: {len(dup)} duplicated push ids, e.g. {list(dup.head(3))}")
+    return df
+
+
+def match_predictions(df, test_table, path):
+    """(N, 6) int64 predictions in the order of ``test_table``; PredictionsError on missing or extra ids."""
+    import numpy as np
+
+    from benchmark.errors import PredictionsError
+
+    ids = test_table["push_id"].astype(str)
+    given = df["push_id"].astype(str)
+    missing = ids[~ids.isin(set(given))]
+    extra = given[~given.isin(set(ids))]
+    problems = []
+    if len(missing):
+        problems.append(f"{len(missing)} test push ids missing, e.g. {list(missing.head(3))}")
+    if len(extra):
+        problems.append(f"{len(extra)} ids that are not test pushes of this dataset, e.g. {list(extra.head(3))}")
+    if problems:
+        raise PredictionsError(f"{path}: " + "; ".join(problems) + f" (the test split has {len(ids)} pushes)")
+    values = df.set_index(given)[PRED_COLUMNS].loc[ids.to_numpy()]
+    arr = values.to_numpy()
+    if not np.issubdtype(arr.dtype, np.integer):
+        if np.issubdtype(arr.dtype, np.floating) and np.isfinite(arr).all() and (arr == np.round(arr)).all():
+            arr = arr.astype(np.int64)
+        else:
+            raise PredictionsError(f"{path}: columns pred_0..pred_5 must hold integer class indices 0..17")
+    return arr.astype(np.int64)
+
+
+def cmd_evaluate(args) -> int:
+    import json
+
+    import pandas as pd
+
+    from benchmark.errors import PredictionsError
+    from benchmark.data.build import labels_of, load_pushes
+    from benchmark.eval.metrics import evaluate, most_frequent_sequence_baseline
+    from benchmark.train.run import SUMMARY_KEYS
+
+    table = load_pushes(args.data)
+    test = table[table["split"] == "test"].reset_index(drop=True)
+    train = table[table["split"] == "train"]
+    df = read_predictions(args.predictions)
+    preds = match_predictions(df, test, args.predictions)
+    truth = labels_of(test)
+    try:
+        metrics = evaluate(truth, preds, test["category"].to_numpy())
+    except ValueError as e:
+        raise PredictionsError(f"{args.predictions}: {e}") from None
+    cols = {"predictions": metrics}
+    if len(train):
+        cols["most-frequent"] = evaluate(truth, most_frequent_sequence_baseline(labels_of(train), len(test)))
+    out = pd.DataFrame({name: [100.0 * m[k] for k in SUMMARY_KEYS] for name, m in cols.items()}, index=SUMMARY_KEYS)
+    out.index.name = f"test (%), n={metrics['n']}"
+    print(out.round(2).to_string())
+    if args.json:
+        print(json.dumps({k: (None if isinstance(v, float) and v != v else v) for k, v in metrics.items()}))
+    return 0
+
+
+# ----------------------------------------------------------------------------------------------- predict
+
+
+def _parse_box(text: str) -> list[float]:
+    from benchmark.cli.args import parse_vector
+    from benchmark.errors import QueryError
+
+    x0, y0, x1, y1 = parse_vector(text, 4, "--box")
+    if not (x1 > x0 and y1 > y0):
+        raise QueryError(f"--box: need X0 < X1 and Y0 < Y1, got {text!r}")
+    return [x0, y0, x1, y1]
+
+
+def cmd_predict(args) -> int:
+    import numpy as np
+    import torch
+
+    from benchmark.cli.args import parse_vector
+    from benchmark.errors import QueryError
+    from benchmark.errors import DatasetError
+    from benchmark.labels.directions import describe
+    from benchmark.eval.figures import Sample, draw_prediction
+    from benchmark.inputs.datamodule import make_model_inputs, read_depth, read_rgb
+    from benchmark.train.recipe import load_checkpoint, needs_depth
+
+    box = _parse_box(args.box)
+    u, v = parse_vector(args.point, 2, "--point")
+    if not 1 <= args.level <= args.n_levels:
+        raise QueryError(f"--level: must be in 1..{args.n_levels} (--n-levels), got {args.level}")
+    model, config = load_checkpoint(args.checkpoint)
+    try:
+        rgb = read_rgb(Path(args.image))
+        depth = read_depth(Path(args.depth)) if args.depth else None
+    except DatasetError as e:
+        raise QueryError(str(e)) from None
+    src_h, src_w = rgb.shape[:2]
+    if not (0 <= u < src_w and 0 <= v < src_h):
+        raise QueryError(f"--point: ({u:g}, {v:g}) lies outside the {src_w}x{src_h} image")
+    use_depth = needs_depth(config.model)
+    if use_depth and depth is None:
+        raise QueryError(f"model {config.model!r} reads depth: pass --depth PNG (uint16 millimetres)")
+    if depth is not None and depth.shape != rgb.shape[:2]:
+        raise QueryError(f"--depth: {depth.shape[1]}x{depth.shape[0]} does not match the image's {src_w}x{src_h}")
+
+    import cv2
+
+    h, w = config.size
+    raw = {
+        "rgb": torch.from_numpy(cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA))[None],
+        "box": torch.tensor([box], dtype=torch.float32),
+        "impact": torch.tensor([[int(u), int(v)]], dtype=torch.float32),
+        "azimuth": torch.tensor([args.azimuth], dtype=torch.float32),
+        "level": torch.tensor([float(args.level)]),
+        "n_levels": torch.tensor([float(args.n_levels)]),
+        "src_hw": torch.tensor([[src_h, src_w]]),
+    }
+    if use_depth:
+        d = cv2.resize(depth, (w, h), interpolation=cv2.INTER_NEAREST)
+        raw["depth"] = torch.from_numpy(d.astype(np.int32))[None]
+    with torch.no_grad():
+        labels = model.predict(make_model_inputs(raw, use_depth, config.force_sigma_min_px))[0].numpy()
+    names = describe(labels)
+    print(f"model {config.model} ({args.checkpoint}); force azimuth {args.azimuth:g} deg, level {args.level}/{args.n_levels} "
+          f"at ({int(u)}, {int(v)})")
+    for t, name in enumerate(names):
+        print(f"  step {t}: {name}")
+    out = Path(args.out) if args.out else Path(f"{Path(args.image).stem}_prediction.png")
+    draw_prediction(Sample(rgb, tuple(box), (int(u) + 0.5, int(v) + 0.5), args.azimuth, args.level,
+                           args.n_levels, labels, None, f"{Path(args.image).name}: {config.model}"), out)
+    print(f"wrote {out}")
+    return 0
+
+
+# ------------------------------------------------------------------------------------------------ models
+
+
+def cmd_models(args) -> int:
+    from benchmark.registry import list_models, model_info
+
+    rows = []
+    for name in list_models():
+        info = model_info(name)
+        c = info["input_contract"]
+        rows.append((name, " + ".join(c["inputs"]), f"{c['image_channels']}+{c['force_image_channels']}",
+                     f"{info['num_params'] / 1e6:.1f}M", info["description"]))
+    header = ("model", "inputs", "channels (image+force)", "parameters", "description")
+    widths = [max(len(str(r[i])) for r in [header, *rows]) for i in range(4)]
+    for r in [header, *rows]:
+        print("  ".join(str(x).ljust(wd) for x, wd in zip(r[:4], widths)) + "  " + r[4])
+    return 0
+

@@ -1,0 +1,459 @@
+"""The dataset on disk: one worker simulates one scene into one shard; the builder fans out and gathers.
+
+Layout of a dataset folder::
+
+    manifest.json              format version, source, every generator parameter, seed, package versions,
+                               counts, label convention (the 17 direction vectors), content checksum
+    pushes.parquet             one row per push (see PUSH_COLUMNS)
+    scenes/<scene_id>/
+        scene.json             the scene JSON (benchmark.scenes.model)
+        rgb.png | rgb.jpg      the image the models see
+        depth.png              uint16 millimetres, 0 = invalid
+        instances.png          uint16 object id per pixel, 0 = none
+        pushes.parquet         this scene's rows of the table
+        trajectories.npz       every push's whole trajectory (per tick position, orientation, velocities)
+        metadata.json          written last: seed, build-parameter digest, file checksums, counts
+
+A shard is written into a temporary folder and renamed into place, so a shard folder either is complete or
+does not exist; a killed build re-run skips complete shards and gives exactly the uninterrupted result.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from benchmark import __version__
+from benchmark.labels.directions import DEFAULT_STOP_SPEED, DIRECTIONS, NUM_CLASSES, SAMPLE_TICKS, SEQUENCE_LENGTH, STOP
+from benchmark.labels.forces import ForceConfig
+from benchmark.sim.physics import PhysicsConfig
+from benchmark.scenes.model import write_json_atomic
+from benchmark.scenes.sources import SceneImages, SceneSource, stable_hash
+from benchmark.errors import DatasetError
+
+FORMAT_VERSION = "forscene-dataset/1"
+LABEL_COLUMNS = [f"label_{t}" for t in range(SEQUENCE_LENGTH)]
+PUSH_COLUMNS = [
+    "push_id",  # "<scene_id>/<object_id>/<point_index>/<level>", unique, stable across rebuilds
+    "scene_id", "object_id", "category", "split",
+    "image_width", "image_height",  # source image size in pixels
+    "box_x0", "box_y0", "box_x1", "box_y1",  # the object's 2D box, pixels
+    "impact_u", "impact_v",  # the impact pixel: integer column and row at source resolution (centre = +0.5)
+    "impact_x", "impact_y", "impact_z",  # the impact point on the box, world metres
+    "force_x", "force_y", "force_z",  # the impulse, N s (force_z = 0)
+    "azimuth_deg", "level", "n_levels", "point_index",
+    *LABEL_COLUMNS,  # 6 labels, 0-16 directions, 17 stop, padded with stop
+    "seq_len",  # the paper's length: labels up to and including the first stop (no motion = 1)
+    "ticks", "rested",  # simulated ticks; whether the object came to rest before the tick cap
+    "velocities",  # 18 floats: the 6 sampled centre-of-mass velocities (x, y, z), m/s
+    "rgb_path", "depth_path",  # relative to the dataset folder
+]
+
+
+@dataclass(frozen=True)
+class LabelConfig:
+    stop_speed: float = DEFAULT_STOP_SPEED  # m/s; a sampled speed below this is stop
+    sample_ticks: tuple[int, ...] = SAMPLE_TICKS  # ticks at whose end the velocity is sampled
+
+
+@dataclass
+class BuildConfig:
+    seed: int = 0
+    physics: PhysicsConfig = field(default_factory=PhysicsConfig)
+    forces: ForceConfig = field(default_factory=ForceConfig)
+    labels: LabelConfig = field(default_factory=LabelConfig)
+
+    def to_dict(self) -> dict:
+        return {
+            "seed": self.seed,
+            "physics": asdict(self.physics),
+            "forces": asdict(self.forces),
+            "labels": {"stop_speed": self.labels.stop_speed, "sample_ticks": list(self.labels.sample_ticks)},
+        }
+
+
+def build_digest(source: SceneSource, config: BuildConfig) -> str:
+    """Digest of everything that determines a shard's content (not the scene count)."""
+    params = dict(source.params())
+    params.pop("scenes", None)
+    blob = json.dumps({"format": FORMAT_VERSION, "source": source.name, "params": params, "build": config.to_dict()},
+                      sort_keys=True, default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def scene_rng(seed: int, scene_id: str) -> np.random.Generator:
+    """The one random stream of a scene: a pure function of the dataset seed and the scene id."""
+    return np.random.default_rng(np.random.SeedSequence([seed, stable_hash(scene_id)]))
+
+
+def package_versions() -> dict[str, str]:
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {"python": sys.version.split()[0], "forscene-bench": __version__}
+    for name in ("numpy", "pybullet", "opencv-python-headless", "pandas", "pyarrow", "torch", "torchvision"):
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            pass
+    return out
+
+
+def sha256_file(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+# ---- one worker: one scene -> one shard ------------------------------------------------------------------
+def simulate_scene(images: SceneImages, rng: np.random.Generator, config: BuildConfig, split: str,
+                   timings: dict | None = None) -> tuple[list[dict], dict, dict]:
+    """Settle the scene, push every visible movable object of the 50 categories; rows, trajectories, counts.
+
+    ``timings``, if given, accumulates seconds spent pushing (``push_s``) and the number of pushes.
+    """
+    from benchmark.scenes.categories import PUSHED
+    from benchmark.labels.directions import label_sequence, sequence_length
+    from benchmark.labels.forces import sample_pushes
+    from benchmark.sim.physics import Simulator
+
+    scene = images.scene
+    rows: list[dict] = []
+    trajectories: dict[str, np.ndarray] = {}
+    counts = {"objects": len(scene.objects), "pushable": 0, "unstable": 0, "invisible": 0, "not_chosen": 0,
+              "pushes": 0}
+    ys, xs = np.nonzero(images.instances)
+    ids = images.instances[ys, xs]
+    order = np.argsort(ids, kind="stable")
+    ids, pixels = ids[order], np.stack([xs[order], ys[order]], axis=1)
+    starts = np.searchsorted(ids, [o.id for o in scene.objects], side="left")
+    ends = np.searchsorted(ids, [o.id for o in scene.objects], side="right")
+    with Simulator(scene, config.physics) as sim:
+        candidates = []
+        for obj, s, e in zip(scene.objects, starts, ends):
+            if obj.category not in PUSHED or obj.immovable:
+                continue
+            counts["pushable"] += 1
+            if obj.id in sim.unstable:
+                counts["unstable"] += 1
+            elif e - s < config.forces.min_visible_pixels:
+                counts["invisible"] += 1
+            else:
+                candidates.append((obj, pixels[s:e]))
+        if len(candidates) > config.forces.objects_per_scene:
+            keep = np.sort(rng.choice(len(candidates), config.forces.objects_per_scene, replace=False))
+            counts["not_chosen"] = len(candidates) - len(keep)
+            candidates = [candidates[i] for i in keep]
+        for obj, visible in candidates:
+            pushes = sample_pushes(obj.id, obj.box, scene.camera, visible, rng, config.forces)
+            if not pushes:
+                counts["invisible"] += 1
+                continue
+            # The 2D box: annotated (SUN RGB-D), else the tight box of the visible pixels (x1, y1 exclusive).
+            box2d = obj.box2d if obj.box2d is not None else np.r_[visible.min(axis=0), visible.max(axis=0) + 1]
+            for push in pushes:
+                t0 = time.perf_counter()
+                traj = sim.push(obj.id, push.point, push.impulse)
+                if timings is not None:
+                    timings["push_s"] = timings.get("push_s", 0.0) + time.perf_counter() - t0
+                    timings["pushes"] = timings.get("pushes", 0) + 1
+                velocities = traj.sampled_velocities(config.labels.sample_ticks)
+                labels = label_sequence(velocities, config.labels.stop_speed)
+                push_id = f"{scene.scene_id}/{obj.id}/{push.point_index}/{push.level}"
+                rows.append({
+                    "push_id": push_id, "scene_id": scene.scene_id, "object_id": obj.id,
+                    "category": obj.category, "split": split,
+                    "image_width": scene.camera.width, "image_height": scene.camera.height,
+                    "box_x0": box2d[0], "box_y0": box2d[1], "box_x1": box2d[2], "box_y1": box2d[3],
+                    "impact_u": push.pixel[0], "impact_v": push.pixel[1],
+                    "impact_x": push.point[0], "impact_y": push.point[1], "impact_z": push.point[2],
+                    "force_x": push.impulse[0], "force_y": push.impulse[1], "force_z": push.impulse[2],
+                    "azimuth_deg": push.azimuth_deg, "level": push.level, "n_levels": config.forces.levels,
+                    "point_index": push.point_index,
+                    **{c: int(v) for c, v in zip(LABEL_COLUMNS, labels)},
+                    "seq_len": int(sequence_length(labels)), "ticks": traj.ticks, "rested": traj.rested,
+                    "velocities": velocities.reshape(-1).tolist(),
+                })
+                key = push_id.replace("/", ":")
+                trajectories[f"{key}:position"] = traj.position.astype(np.float32)
+                trajectories[f"{key}:orientation"] = traj.orientation.astype(np.float32)
+                trajectories[f"{key}:linear_velocity"] = traj.linear_velocity.astype(np.float32)
+                trajectories[f"{key}:angular_velocity"] = traj.angular_velocity.astype(np.float32)
+        counts["ignored_overlapping_pairs"] = len(sim.ignored_pairs)
+    counts["pushes"] = len(rows)
+    return rows, trajectories, counts
+
+
+def write_png(path: Path, image: np.ndarray) -> None:
+    import cv2
+
+    if image.ndim == 3:
+        image = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
+    if not cv2.imwrite(str(path), image):
+        raise OSError(f"{path}: could not write image")
+
+
+def build_shard(source: SceneSource, scene_id: str, config: BuildConfig, out: Path, digest: str,
+                timings: dict | None = None) -> dict:
+    """Make one scene's shard under ``out/scenes/<scene_id>`` atomically; returns its metadata.
+
+    ``timings``, if given, accumulates seconds per phase (speed/bench_data.py reads it).
+    """
+    import pandas as pd
+
+    rng = scene_rng(config.seed, scene_id)
+    load_rng, force_rng = rng.spawn(2)
+    t0 = time.perf_counter()
+    images = source.load(scene_id, load_rng)
+    t1 = time.perf_counter()
+    split = source.split_of(scene_id, config.seed)
+    rows, trajectories, counts = simulate_scene(images, force_rng, config, split, timings)
+    t2 = time.perf_counter()
+
+    final = out / "scenes" / scene_id
+    tmp = out / "scenes" / f".tmp-{scene_id}-{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    rgb_name = "rgb" + images.rgb_suffix
+    if images.rgb_bytes is not None:
+        (tmp / rgb_name).write_bytes(images.rgb_bytes)
+    else:
+        write_png(tmp / rgb_name, images.rgb)
+    depth_mm = np.clip(np.round(np.nan_to_num(images.depth) * 1000.0), 0, 65535).astype(np.uint16)
+    write_png(tmp / "depth.png", depth_mm)
+    write_png(tmp / "instances.png", images.instances.astype(np.uint16))
+    scene = images.scene
+    scene.rgb, scene.depth = rgb_name, "depth.png"
+    scene.save(tmp / "scene.json")
+    for r in rows:
+        r["rgb_path"] = f"scenes/{scene_id}/{rgb_name}"
+        r["depth_path"] = f"scenes/{scene_id}/depth.png"
+    table = pd.DataFrame(rows, columns=PUSH_COLUMNS)
+    table = _typed(table)
+    table.to_parquet(tmp / "pushes.parquet", index=False)
+    np.savez_compressed(tmp / "trajectories.npz", **trajectories)
+    files = {p.name: sha256_file(p) for p in sorted(tmp.iterdir())}
+    meta = {"scene_id": scene_id, "split": split, "seed": config.seed, "build_digest": digest,
+            "format": FORMAT_VERSION, "counts": counts, "files": files}
+    write_json_atomic(tmp / "metadata.json", meta)
+    if final.exists():  # a concurrent or earlier identical shard: keep the one in place
+        shutil.rmtree(tmp)
+    else:
+        os.replace(tmp, final)
+    if timings is not None:
+        for key, seconds in (("load_s", t1 - t0), ("simulate_s", t2 - t1), ("write_s", time.perf_counter() - t2)):
+            timings[key] = timings.get(key, 0.0) + seconds
+        timings["scenes"] = timings.get("scenes", 0) + 1
+    return meta
+
+
+def _typed(table):
+    """Fixed column dtypes, so an empty shard and a full one concatenate to the same schema."""
+    ints = ["impact_u", "impact_v", "object_id", "image_width", "image_height", "level", "n_levels", "point_index", "seq_len", "ticks"]
+    floats = ["box_x0", "box_y0", "box_x1", "box_y1", "impact_x", "impact_y", "impact_z",
+              "force_x", "force_y", "force_z", "azimuth_deg"]
+    table = table.astype({**{c: "int32" for c in ints}, **{c: "int8" for c in LABEL_COLUMNS},
+                          **{c: "float64" for c in floats}, "rested": "bool"})
+    for c in ("push_id", "scene_id", "category", "split", "rgb_path", "depth_path"):
+        table[c] = table[c].astype(object)
+    return table
+
+
+def read_shard_metadata(shard: Path) -> dict | None:
+    """A shard's metadata, or None when the shard is incomplete or unreadable."""
+    try:
+        return json.loads((shard / "metadata.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+# ---- the builder: fan out, resume, gather ------------------------------------------------------------------
+_WORKER: dict = {}
+
+
+def _init_worker(source, config, out, digest):
+    _WORKER.update(source=source, config=config, out=out, digest=digest)
+
+
+def _run_one(scene_id: str) -> dict:
+    w = _WORKER
+    return build_shard(w["source"], scene_id, w["config"], w["out"], w["digest"])
+
+
+def check_output_folder(out: Path, digest: str) -> None:
+    """Refuse to build into a folder that holds a dataset of another format version or other parameters."""
+    manifest = out / "manifest.json"
+    if manifest.exists():
+        try:
+            m = json.loads(manifest.read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise DatasetError(f"{manifest}: unreadable manifest ({e}); choose another --out") from None
+        if m.get("format_version") != FORMAT_VERSION:
+            raise DatasetError(
+                f"{manifest}: field 'format_version' is {m.get('format_version')!r}, this version writes "
+                f"{FORMAT_VERSION!r}; choose another --out or delete the old dataset")
+        if m.get("build_digest") != digest:
+            raise DatasetError(
+                f"{manifest}: field 'build_digest' is {m.get('build_digest')!r}: the folder holds a dataset built "
+                f"with other parameters ({digest!r} now); choose another --out")
+    elif out.exists() and any(p for p in out.iterdir() if p.name != "scenes"):
+        raise DatasetError(f"{out}: folder is not empty and holds no dataset manifest; choose another --out")
+
+
+def build_dataset(source: SceneSource, out: str | os.PathLike, config: BuildConfig = BuildConfig(),
+                  workers: int = 1, progress: bool = True) -> dict:
+    """Build (or resume) a dataset; returns the manifest."""
+    out = Path(out)
+    digest = build_digest(source, config)
+    check_output_folder(out, digest)
+    scenes_dir = out / "scenes"
+    scenes_dir.mkdir(parents=True, exist_ok=True)
+    for stale in scenes_dir.glob(".tmp-*"):  # left by a killed build: never read as valid
+        shutil.rmtree(stale, ignore_errors=True)
+
+    ids = source.scene_ids()
+    done: dict[str, dict] = {}
+    todo = []
+    for sid in ids:
+        meta = read_shard_metadata(scenes_dir / sid)
+        if meta is not None and meta.get("build_digest") == digest:
+            done[sid] = meta
+        elif (scenes_dir / sid).exists():
+            raise DatasetError(f"{scenes_dir / sid}: shard of another build (field 'build_digest'); choose another --out")
+        else:
+            todo.append(sid)
+
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(ids), initial=len(done), desc="scenes", unit="scene", disable=not progress, file=sys.stderr)
+    if workers <= 1 or len(todo) <= 1:
+        _init_worker(source, config, out, digest)
+        for sid in todo:
+            done[sid] = _run_one(sid)
+            bar.update()
+    else:
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")  # pybullet clients and fork do not mix
+        with ctx.Pool(workers, initializer=_init_worker, initargs=(source, config, out, digest)) as pool:
+            for meta in pool.imap_unordered(_run_one, todo, chunksize=1):
+                done[meta["scene_id"]] = meta
+                bar.update()
+    bar.close()
+    return gather(source, out, config, digest, [done[sid] for sid in ids])
+
+
+def gather(source: SceneSource, out: Path, config: BuildConfig, digest: str, metas: list[dict]) -> dict:
+    """Concatenate the shards' tables in scene order, then write the manifest (last)."""
+    import pandas as pd
+
+    tables = [pd.read_parquet(out / "scenes" / m["scene_id"] / "pushes.parquet") for m in metas]
+    table = pd.concat(tables, ignore_index=True) if tables else _typed(pd.DataFrame(columns=PUSH_COLUMNS))
+    tmp = out / ".pushes.parquet.tmp"
+    table.to_parquet(tmp, index=False)
+    os.replace(tmp, out / "pushes.parquet")
+
+    h = hashlib.sha256()
+    for m in metas:
+        for name, digest_ in sorted(m["files"].items()):
+            h.update(f"scenes/{m['scene_id']}/{name}:{digest_}\n".encode())
+    h.update(f"pushes.parquet:{sha256_file(out / 'pushes.parquet')}\n".encode())
+
+    totals: dict[str, int] = {}
+    for m in metas:
+        for k, v in m["counts"].items():
+            totals[k] = totals.get(k, 0) + v
+    manifest = {
+        "format_version": FORMAT_VERSION,
+        "source": source.name,
+        "source_params": source.params(),
+        "seed": config.seed,
+        "build": config.to_dict(),
+        "build_digest": digest,
+        "labels": {
+            "num_classes": NUM_CLASSES,
+            "stop_class": STOP,
+            "sequence_length": SEQUENCE_LENGTH,
+            "directions": DIRECTIONS.round(12).tolist(),
+            "convention": "REFERENCE.md: 0-7 horizontal azimuth 0..315 (0 = +x, 90 = +y away from camera, CCW from "
+                          "above), 8-15 same azimuths 45 deg below horizontal, 16 down, 17 stop; largest cosine; "
+                          "speed < stop_speed -> stop; ends at first stop; padded with stop",
+            "stop_speed": config.labels.stop_speed,
+            "sample_ticks": list(config.labels.sample_ticks),
+        },
+        "conventions": {
+            "world_frame": "SUN RGB-D upright camera frame, metres: x right, y forward, z up",
+            "tick_seconds": config.physics.dt,
+            "impulse": "applied before tick 1 as an instantaneous momentum change at the impact point",
+            "force_image": "Gaussian sigma 5 px at source resolution at the impact pixel; hue = azimuth, "
+                           "saturation = level / n_levels, value = blob",
+            "split": "hash of (seed, scene_id) in proportions 2666:2619:5050" if source.name != "sunrgbd"
+                     else source.params().get("split_rule", ""),
+            "depth_png": "uint16 millimetres, 0 = invalid",
+        },
+        "package_versions": package_versions(),
+        "counts": {
+            "scenes": len(metas),
+            "pushes": int(len(table)),
+            "pushes_by_split": {k: int(v) for k, v in table["split"].value_counts().sort_index().items()},
+            "scenes_by_split": _count([m["split"] for m in metas]),
+            **{k: int(v) for k, v in sorted(totals.items())},
+        },
+        "checksum": h.hexdigest(),
+    }
+    if hasattr(source, "report"):
+        manifest["build_report"] = source.report()
+    write_json_atomic(out / "manifest.json", manifest)
+    return manifest
+
+
+def _count(values) -> dict:
+    out: dict = {}
+    for v in values:
+        out[v] = out.get(v, 0) + 1
+    return dict(sorted(out.items()))
+
+
+# ---- reading -------------------------------------------------------------------------------------------------
+def load_manifest(path: str | os.PathLike) -> dict:
+    """The manifest of a dataset folder, checked for the format version; DatasetError names the problem."""
+    path = Path(path)
+    manifest = path / "manifest.json"
+    if not path.is_dir():
+        raise DatasetError(f"{path}: no such dataset folder (build one with `forscene-bench data build --out {path}`)")
+    if not manifest.exists():
+        raise DatasetError(f"{manifest}: missing; {path} is not a complete dataset (an interrupted build? run it again)")
+    try:
+        m = json.loads(manifest.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise DatasetError(f"{manifest}: unreadable ({e})") from None
+    if m.get("format_version") != FORMAT_VERSION:
+        raise DatasetError(f"{manifest}: field 'format_version' is {m.get('format_version')!r}; this version reads {FORMAT_VERSION!r}")
+    return m
+
+
+def load_pushes(path: str | os.PathLike):
+    """The push table of a dataset folder as a pandas DataFrame (manifest checked first)."""
+    import pandas as pd
+
+    load_manifest(path)
+    table_path = Path(path) / "pushes.parquet"
+    try:
+        return pd.read_parquet(table_path)
+    except Exception as e:  # pyarrow raises several types for a corrupt file
+        raise DatasetError(f"{table_path}: unreadable push table ({e})") from None
+
+
+def labels_of(table) -> np.ndarray:
+    """The (N, 6) int64 label array of a push table."""
+    return table[LABEL_COLUMNS].to_numpy(np.int64)

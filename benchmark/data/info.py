@@ -1,0 +1,56 @@
+"""`forscene-bench data info`: counts, label and length histograms, per-category counts, sequence patterns."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from benchmark.data.build import LABEL_COLUMNS, labels_of, load_manifest, load_pushes
+from benchmark.labels.directions import CLASS_NAMES, SEQUENCE_LENGTH, STOP
+
+
+def dataset_info(path) -> dict:
+    manifest = load_manifest(path)
+    table = load_pushes(path)
+    labels = labels_of(table)
+    lengths = table["seq_len"].to_numpy()
+    first = labels[:, 0]
+    patterns = {tuple(r) for r in labels.tolist()}
+    return {
+        "path": str(path),
+        "source": manifest["source"],
+        "seed": manifest["seed"],
+        "checksum": manifest["checksum"],
+        "counts": manifest["counts"],
+        "no_motion_share": float(np.mean(first == STOP)) if len(table) else float("nan"),
+        "length_histogram": {int(L): int(np.sum(lengths == L)) for L in range(1, SEQUENCE_LENGTH + 1)},
+        "label_histogram": {CLASS_NAMES[c]: int(np.sum(labels[:, :] == c)) for c in range(len(CLASS_NAMES))},
+        "first_step_histogram": {CLASS_NAMES[c]: int(np.sum(first == c)) for c in range(len(CLASS_NAMES))},
+        "pushes_by_category": {k: int(v) for k, v in table["category"].value_counts().items()},
+        "distinct_patterns": len(patterns),
+        "label_columns": LABEL_COLUMNS,
+    }
+
+
+def format_info(info: dict) -> str:
+    import pandas as pd
+
+    c = info["counts"]
+    lines = [
+        f"dataset   {info['path']}  (source {info['source']}, seed {info['seed']}, checksum {info['checksum'][:12]})",
+        f"scenes    {c['scenes']}  by split {c.get('scenes_by_split', {})}",
+        f"pushes    {c['pushes']}  by split {c.get('pushes_by_split', {})}",
+        f"objects   {c.get('objects', 0)} in scenes, {c.get('pushable', 0)} pushable, "
+        f"{c.get('unstable', 0)} unstable while settling (not pushed), {c.get('invisible', 0)} not visible, "
+        f"{c.get('not_chosen', 0)} over the per-scene cap",
+        f"no motion {info['no_motion_share']:.1%} of pushes;  distinct sequence patterns {info['distinct_patterns']}",
+        "",
+        "sequence length (1 = no motion):",
+        pd.Series(info["length_histogram"], name="pushes").to_frame().T.to_string(),
+        "",
+        "labels over all steps / at the first step:",
+        pd.DataFrame({"all steps": info["label_histogram"], "first step": info["first_step_histogram"]}).T.to_string(),
+        "",
+        "pushes by category:",
+        pd.Series(info["pushes_by_category"], name="pushes").to_string(),
+    ]
+    return "\n".join(lines)

@@ -1,0 +1,348 @@
+"""The evaluator: label arrays in, a flat dict of named metrics out (REFERENCE.md, "Metrics").
+
+A tiny contract in the manner of OGB's ``Evaluator(name).eval(...)`` and ``phyre.Evaluator``: it never needs
+a model, only two integer arrays of shape ``(N, 6)`` holding class indices 0-17 (17 = stop), as stored by the
+dataset (``benchmark.labels.directions``). Inputs are checked strictly (see ``EXPECTED_INPUT_FORMAT``).
+
+Every sequence is first *terminated*: everything after its first stop becomes stop, so labels after the first
+stop never count (``directions.terminate``). The conventions of each metric:
+
+``exact``
+    The predicted and true sequences are equal up to and including the first stop (equivalently: all 6
+    terminated labels equal). Share over all ``n`` test sequences.
+``exact_moving``
+    The same, over the ``n_moving`` sequences whose truth is not all stop -- the number the authors' released
+    code reports (it leaves out samples whose truth is all stop). NaN if there are none.
+``exact_ci_low``, ``exact_ci_high``
+    Percentile bootstrap interval (95 %) of ``exact``: rows resampled with replacement ``n_boot`` times under
+    an explicit ``seed``. The number of correct rows in a resample of a 0/1 vector is exactly
+    Binomial(n, exact), so the resamples are drawn that way: identical in distribution, and vectorised.
+``knear_{k}``, k = 0..4
+    A step is right if the predicted class is among the k nearest directions to the true one by angle
+    (k = 0: the same class). Ties in angle go to the lower class index, so the set for k always has k + 1
+    members. Stop matches only stop. A sequence is right if it has the same length and every step is right;
+    on terminated arrays this is "all 6 steps right", because a length mismatch puts a stop against a
+    direction at some step. ``knear_0 == exact``.
+``edit_{k}``, k = 0..5
+    Levenshtein distance (unit insert, delete, substitute) between the two sequences of direction classes
+    with the terminal stop removed (no motion = the empty sequence, so it has length 0..6); the share of
+    sequences within distance k. ``edit_0 == exact``.
+``exact_len{L}``, ``n_len{L}``, L = 1..6
+    ``exact`` and the count among sequences whose *true* length is L, the paper's length: labels up to and
+    including the first stop, no motion = 1, at most 6 (``directions.sequence_length``; a sequence of 5
+    moves and a stop and one of 6 moves both have length 6). NaN where the count is 0.
+``exact_cat/{name}``, ``n_cat/{name}``
+    ``exact`` and the count per object category, when ``categories`` (N strings) is given.
+``n``, ``n_moving``
+    Counts (int). Every other value is a float fraction in [0, 1] or NaN.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+
+from benchmark.labels.directions import (
+    DIRECTIONS,
+    NUM_CLASSES,
+    NUM_DIRECTIONS,
+    SEQUENCE_LENGTH,
+    STOP,
+    sequence_length,
+    terminate,
+)
+
+KNEAR_KS = (0, 1, 2, 3, 4)  # k of the k-nearest relaxation (paper fig. 5a)
+EDIT_KS = (0, 1, 2, 3, 4, 5)  # k of the edit-distance relaxation (paper fig. 5b)
+LENGTHS = tuple(range(1, SEQUENCE_LENGTH + 1))  # the paper's sequence lengths 1..6
+DEFAULT_N_BOOT = 1000  # bootstrap resamples
+DEFAULT_SEED = 0  # bootstrap seed (seed 0 is a seed)
+CONFIDENCE = 0.95  # bootstrap interval coverage
+_NEVER = NUM_CLASSES  # the k-nearest rank of a pair that never matches (stop vs a direction)
+_ANGLE_DECIMALS = 6  # angles (degrees) are rounded so float noise cannot break a tie in angle
+
+EXPECTED_INPUT_FORMAT = f"""\
+Evaluator.eval(y_true, y_pred, categories=None)
+  y_true:     numpy array or torch tensor, shape (N, {SEQUENCE_LENGTH}), integer dtype, values 0..{NUM_CLASSES - 1};
+              the true label sequences: 0..{NUM_DIRECTIONS - 1} are directions, {STOP} is stop; padded with stop.
+  y_pred:     the same shape and contract: the predicted label sequences.
+  categories: optional, N strings (object category per row) for the per-category numbers.
+Labels after a row's first stop are ignored. N >= 1. Anything else raises ValueError naming the argument,
+the offending shape or dtype, and for a bad value the value and its row index."""
+
+EXPECTED_OUTPUT_FORMAT = """\
+A flat dict: 'n', 'n_moving' (int); 'exact', 'exact_moving', 'exact_ci_low', 'exact_ci_high',
+'knear_0'..'knear_4', 'edit_0'..'edit_5', 'exact_len1'..'exact_len6' (float in [0, 1], NaN where empty);
+'n_len1'..'n_len6' (int); with categories also 'exact_cat/{name}' (float) and 'n_cat/{name}' (int)."""
+
+
+# --------------------------------------------------------------------------------------------------------
+# Input checks
+# --------------------------------------------------------------------------------------------------------
+
+
+def _to_numpy(x) -> np.ndarray:
+    """A numpy view of ``x``; torch tensors are detected by duck typing, so torch is never imported here."""
+    if hasattr(x, "detach") and hasattr(x, "cpu"):
+        x = x.detach().cpu().numpy()
+    return np.asarray(x)
+
+
+def check_labels(x, name: str) -> np.ndarray:
+    """``x`` as an int64 ``(N, 6)`` array, or ValueError naming ``name`` and what is wrong."""
+    arr = _to_numpy(x)
+    if arr.ndim != 2 or arr.shape[1] != SEQUENCE_LENGTH:
+        raise ValueError(f"{name} must be 2-D with shape (N, {SEQUENCE_LENGTH}), got shape {tuple(arr.shape)}")
+    if arr.shape[0] == 0:
+        raise ValueError(f"{name} has no rows (shape {tuple(arr.shape)}); need at least one sequence")
+    if not np.issubdtype(arr.dtype, np.integer):  # bool and float are not integer dtypes
+        raise ValueError(
+            f"{name} must have an integer dtype (class indices 0..{NUM_CLASSES - 1}), got dtype {arr.dtype}"
+        )
+    bad = (arr < 0) | (arr >= NUM_CLASSES)  # (N, 6)
+    if bad.any():
+        row, col = (int(i) for i in np.argwhere(bad)[0])  # first bad value in row-major order
+        raise ValueError(
+            f"{name} has label {arr[row, col]} at row {row} (column {col}); "
+            f"labels must be in 0..{NUM_CLASSES - 1} ({STOP} = stop)"
+        )
+    return arr.astype(np.int64, copy=False)
+
+
+def _check_pair(y_true, y_pred) -> tuple[np.ndarray, np.ndarray]:
+    """Both label arrays checked, of the same shape, and terminated at their first stop."""
+    truth = check_labels(y_true, "y_true")
+    pred = check_labels(y_pred, "y_pred")
+    if truth.shape != pred.shape:
+        raise ValueError(
+            f"y_true and y_pred must have the same shape, got {tuple(truth.shape)} and {tuple(pred.shape)}"
+        )
+    return terminate(truth), terminate(pred)
+
+
+def _check_categories(categories, n: int) -> np.ndarray:
+    """``categories`` as a 1-D array of ``n`` strings, or ValueError."""
+    cats = _to_numpy(categories)
+    if cats.ndim != 1 or cats.shape[0] != n:
+        raise ValueError(f"categories must be 1-D with one entry per row ({n},), got shape {tuple(cats.shape)}")
+    return cats.astype(str)
+
+
+# --------------------------------------------------------------------------------------------------------
+# k-nearest directions
+# --------------------------------------------------------------------------------------------------------
+
+
+def direction_angles() -> np.ndarray:
+    """``(17, 17)`` angles in degrees between the direction vectors, rounded to ``_ANGLE_DECIMALS``."""
+    cosine = np.clip(DIRECTIONS @ DIRECTIONS.T, -1.0, 1.0)
+    return np.round(np.degrees(np.arccos(cosine)), _ANGLE_DECIMALS)
+
+
+@lru_cache(maxsize=1)
+def knear_rank_table() -> np.ndarray:
+    """``(18, 18)`` int table: ``rank[t, p]`` is p's place among the directions nearest to t (t itself is 0).
+
+    Order: by angle, ties to the lower class index. Stop has rank 0 against stop and ``_NEVER`` (18) against
+    any direction, and a direction has rank ``_NEVER`` against stop. So ``rank <= k`` is the k-nearest test.
+    """
+    angles = direction_angles()  # (17, 17)
+    rank = np.full((NUM_CLASSES, NUM_CLASSES), _NEVER, dtype=np.int64)
+    index = np.arange(NUM_DIRECTIONS)
+    for t in range(NUM_DIRECTIONS):
+        order = np.lexsort((index, angles[t]))  # primary key angle, secondary key class index
+        rank[t, order] = index
+    rank[STOP, STOP] = 0
+    rank.setflags(write=False)
+    return rank
+
+
+def knear_table(k: int) -> np.ndarray:
+    """``(18, 18)`` bool table: ``table[t, p]`` is True if p is among the k nearest classes to t (k + 1 each)."""
+    if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 0 <= k < NUM_DIRECTIONS:
+        raise ValueError(f"k must be an integer in 0..{NUM_DIRECTIONS - 1}, got {k!r}")
+    return knear_rank_table() <= k
+
+
+# --------------------------------------------------------------------------------------------------------
+# Edit distance
+# --------------------------------------------------------------------------------------------------------
+
+
+def edit_distance(a, b) -> np.ndarray:
+    """Levenshtein distance between label sequences with the terminal stop removed, batched.
+
+    ``a``, ``b``: ``(N, T)`` (or one ``(T,)`` sequence each) of class indices; everything from the first stop
+    on is dropped, so a sequence that does not move is empty. Returns ``(N,)`` int64 (or a scalar for 1-D).
+    The dynamic programme fills its table one row (all N sequences at once) per step of ``a``.
+    """
+    a, b = np.asarray(a, dtype=np.int64), np.asarray(b, dtype=np.int64)
+    single = a.ndim == 1
+    a, b = np.atleast_2d(a), np.atleast_2d(b)
+    if a.shape[0] != b.shape[0] or a.ndim != 2 or b.ndim != 2:
+        raise ValueError(f"edit_distance needs (N, T) arrays with the same N, got {a.shape} and {b.shape}")
+    a, b = terminate(a), terminate(b)
+    len_a, len_b = (a != STOP).sum(axis=1), (b != STOP).sum(axis=1)  # (N,) moves each; terminated arrays
+    n, tb = a.shape[0], b.shape[1]
+    a_steps, b_steps = np.ascontiguousarray(a.T), np.ascontiguousarray(b.T)  # (Ta, N), (Tb, N)
+    cols = np.arange(n)
+
+    # One row of the table at a time: row[j, r] = distance between a[r, :i] and b[r, :j], shape (Tb+1, N),
+    # int16 (distances are at most Ta + Tb) because small integers make numpy's elementwise work fast.
+    # Cells beyond a sequence's own lengths compare padded stops, but the one read, (len_a, len_b), does not.
+    row = np.repeat(np.arange(tb + 1, dtype=np.int16)[:, None], n, axis=1)  # i = 0: j insertions
+    dist = row[len_b, cols]  # (N,) right for the sequences with len_a == 0
+    for i in range(1, a.shape[1] + 1):
+        mismatch = (a_steps[i - 1] != b_steps).astype(np.int16)  # (Tb, N)
+        new = np.empty_like(row)
+        new[0] = i  # i deletions
+        new[1:] = np.minimum(row[1:] + 1, row[:-1] + mismatch)  # deletion, or substitution / match
+        for j in range(1, tb + 1):  # insertion: from the left neighbour in the same row
+            np.minimum(new[j], new[j - 1] + 1, out=new[j])
+        row = new
+        dist = np.where(len_a == i, row[len_b, cols], dist)
+    dist = dist.astype(np.int64)
+    return dist[0] if single else dist
+
+
+# --------------------------------------------------------------------------------------------------------
+# Aggregation helpers
+# --------------------------------------------------------------------------------------------------------
+
+
+def _share(correct: np.ndarray) -> float:
+    """Mean of a bool vector as a float; NaN when it is empty."""
+    return float(correct.mean()) if correct.size else float("nan")
+
+
+def bootstrap_interval(
+    correct, n_boot: int = DEFAULT_N_BOOT, seed: int = DEFAULT_SEED, confidence: float = CONFIDENCE
+) -> tuple[float, float]:
+    """Percentile bootstrap interval of the mean of a 0/1 vector ``correct`` ``(N,)``.
+
+    Resampling N rows with replacement gives Binomial(N, mean) correct rows, so each resample's mean is drawn
+    as ``binomial(N, mean) / N``: the same distribution as index resampling, without an (n_boot, N) array.
+    """
+    if isinstance(n_boot, bool) or not isinstance(n_boot, (int, np.integer)) or n_boot < 1:
+        raise ValueError(f"n_boot must be a positive integer, got {n_boot!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise ValueError(f"seed must be an integer (an explicit seed keeps the interval reproducible), got {seed!r}")
+    correct = np.asarray(correct, dtype=bool)
+    n = correct.size
+    if n == 0:
+        return float("nan"), float("nan")
+    rng = np.random.default_rng(seed)
+    means = rng.binomial(n, correct.mean(), size=n_boot) / n  # (n_boot,)
+    alpha = 1.0 - confidence
+    low, high = np.quantile(means, [alpha / 2, 1 - alpha / 2])
+    return float(low), float(high)
+
+
+def _grouped_exact(exact: np.ndarray, groups: np.ndarray, n_groups: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per-group counts and exact shares: ``groups`` ``(N,)`` ints in 0..n_groups-1 -> two ``(n_groups,)``."""
+    counts = np.bincount(groups, minlength=n_groups)
+    hits = np.bincount(groups, weights=exact, minlength=n_groups)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        shares = np.where(counts > 0, hits / np.maximum(counts, 1), np.nan)
+    return counts, shares
+
+
+# --------------------------------------------------------------------------------------------------------
+# The evaluator
+# --------------------------------------------------------------------------------------------------------
+
+
+def evaluate(
+    y_true,
+    y_pred,
+    categories=None,
+    *,
+    n_boot: int = DEFAULT_N_BOOT,
+    seed: int = DEFAULT_SEED,
+) -> dict[str, float]:
+    """All metrics of the module docstring for label arrays ``(N, 6)``; a flat dict in a fixed key order."""
+    truth, pred = _check_pair(y_true, y_pred)  # (N, 6) each, terminated
+    cats = None if categories is None else _check_categories(categories, truth.shape[0])
+    n = truth.shape[0]
+
+    exact = (truth == pred).all(axis=1)  # (N,) bool
+    moving = truth[:, 0] != STOP  # (N,) truth is not all stop
+    low, high = bootstrap_interval(exact, n_boot=n_boot, seed=seed)
+    metrics: dict[str, float] = {
+        "n": int(n),
+        "n_moving": int(moving.sum()),
+        "exact": _share(exact),
+        "exact_moving": _share(exact[moving]),
+        "exact_ci_low": low,
+        "exact_ci_high": high,
+    }
+
+    worst_rank = knear_rank_table()[truth, pred].max(axis=1)  # (N,) the loosest step decides
+    for k in KNEAR_KS:
+        metrics[f"knear_{k}"] = _share(worst_rank <= k)
+
+    dist = edit_distance(truth, pred)  # (N,)
+    for k in EDIT_KS:
+        metrics[f"edit_{k}"] = _share(dist <= k)
+
+    counts, shares = _grouped_exact(exact, sequence_length(truth), SEQUENCE_LENGTH + 1)  # index = length
+    for length in LENGTHS:
+        metrics[f"exact_len{length}"] = float(shares[length])
+    for length in LENGTHS:
+        metrics[f"n_len{length}"] = int(counts[length])
+
+    if cats is not None:
+        names, groups = np.unique(cats, return_inverse=True)  # names sorted
+        counts, shares = _grouped_exact(exact, groups.ravel(), len(names))
+        for name, share in zip(names, shares):
+            metrics[f"exact_cat/{name}"] = float(share)
+        for name, count in zip(names, counts):
+            metrics[f"n_cat/{name}"] = int(count)
+    return metrics
+
+
+def metric_names() -> list[str]:
+    """The keys ``evaluate`` always returns (per-category keys come on top when categories are given)."""
+    names = ["n", "n_moving", "exact", "exact_moving", "exact_ci_low", "exact_ci_high"]
+    names += [f"knear_{k}" for k in KNEAR_KS] + [f"edit_{k}" for k in EDIT_KS]
+    names += [f"exact_len{length}" for length in LENGTHS] + [f"n_len{length}" for length in LENGTHS]
+    return names
+
+
+class Evaluator:
+    """``Evaluator(n_boot, seed).eval(y_true, y_pred, categories=None) -> dict`` (OGB / PHYRE style)."""
+
+    expected_input_format = EXPECTED_INPUT_FORMAT
+    expected_output_format = EXPECTED_OUTPUT_FORMAT
+
+    def __init__(self, n_boot: int = DEFAULT_N_BOOT, seed: int = DEFAULT_SEED):
+        bootstrap_interval(np.zeros(1, dtype=bool), n_boot=n_boot, seed=seed)  # fail early on bad arguments
+        self.n_boot = n_boot  # bootstrap resamples for the exact interval
+        self.seed = seed  # bootstrap seed
+
+    def eval(self, y_true, y_pred, categories=None) -> dict[str, float]:
+        """All metrics for ``(N, 6)`` label arrays; see ``expected_input_format`` and the module docstring."""
+        return evaluate(y_true, y_pred, categories, n_boot=self.n_boot, seed=self.seed)
+
+    def __repr__(self) -> str:
+        return f"Evaluator(n_boot={self.n_boot}, seed={self.seed})"
+
+
+# --------------------------------------------------------------------------------------------------------
+# The trivial baseline every model must beat
+# --------------------------------------------------------------------------------------------------------
+
+
+def most_frequent_sequence(train_labels) -> np.ndarray:
+    """The most common terminated training sequence ``(6,)``; ties go to the lexicographically smallest."""
+    labels = terminate(check_labels(train_labels, "train_labels"))  # (M, 6)
+    patterns, counts = np.unique(labels, axis=0, return_counts=True)  # patterns sorted lexicographically
+    return patterns[int(np.argmax(counts))]  # argmax takes the first of tied maxima
+
+
+def most_frequent_sequence_baseline(train_labels, n_test: int) -> np.ndarray:
+    """Predictions ``(n_test, 6)`` int64 that repeat the most common training sequence for every test row."""
+    if isinstance(n_test, bool) or not isinstance(n_test, (int, np.integer)) or n_test < 0:
+        raise ValueError(f"n_test must be a non-negative integer, got {n_test!r}")
+    return np.tile(most_frequent_sequence(train_labels), (int(n_test), 1))

@@ -1,0 +1,255 @@
+"""The pybullet adapter: the only module that speaks pybullet for simulation.
+
+It owns its client id (several simulators in one process work), sets every engine parameter in one place
+(:class:`PhysicsConfig`, defaults from the released Blender/Bullet settings in REFERENCE.md) and converts
+conventions at this boundary: pybullet quaternions are (x, y, z, w); our boxes carry a yaw in radians.
+
+Policy for annotated boxes that overlap or float (both occur in SUN RGB-D):
+* pairs of boxes that interpenetrate by more than ``overlap_tolerance`` when the scene is built never
+  collide with each other (books inside a bookshelf box stay put instead of exploding apart);
+* every movable object is then settled for ``settle_ticks``; one that moves more than ``settle_tolerance``
+  is *unstable*: it is not pushed, and the builder counts it. The pushes start from the settled state.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from benchmark.labels.directions import SAMPLE_TICKS
+from benchmark.scenes.model import Scene
+
+
+@dataclass(frozen=True)
+class PhysicsConfig:
+    dt: float = 1.0 / 60.0  # seconds per tick (Blender game engine: 60 Hz)
+    substeps: int = 1  # Bullet substeps inside one tick (released settings: 1)
+    gravity: float = 9.8  # m/s^2 along -z
+    mass: float = 1.0  # kg, every movable box whatever its size (the paper's uniform weights)
+    friction: float = 0.5  # Bullet lateral friction of every body; Bullet multiplies pairs -> 0.25 box-on-floor
+    restitution: float = 0.0  # no bounce (Blender default material)
+    linear_damping: float = 0.04  # Blender game-engine defaults
+    angular_damping: float = 0.87
+    collision_margin: float = 0.0  # metres; boxes have no margin in the released scenes
+    solver_iterations: int = 20  # Bullet solver iterations per tick (10, Bullet's default, lets stacked small objects creep)
+    maximal_coordinates: bool = False  # True: plain btRigidBody (2.5x faster, but restoreState is not bit-exact)
+    max_ticks: int = 100  # a push is simulated for at most this many ticks
+    rest_linear: float = 0.01  # rest: L1 norm of linear velocity (m/s) under this ...
+    rest_angular: float = 0.01  # ... and of angular velocity (rad/s) under this
+    min_ticks: int = 1  # never stop before this tick (the first velocity sample is at the end of tick 1)
+    settle_ticks: int = 30  # ticks of settling before any push (0.5 s)
+    settle_tolerance: float = 0.02  # metres; an object that moves more while settling is unstable, not pushed
+    overlap_tolerance: float = 0.01  # metres of interpenetration above which a pair never collides
+    wall_thickness: float = 0.10  # metres; walls are boxes this thick behind the layout segment
+    floor_size: float = 50.0  # metres; the floor is a static slab this wide
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class Trajectory:
+    """The pushed object's state at the end of every simulated tick (tick 1 ... n)."""
+
+    position: np.ndarray  # (n, 3) centre of mass, metres
+    orientation: np.ndarray  # (n, 4) quaternion (x, y, z, w)
+    linear_velocity: np.ndarray  # (n, 3) m/s
+    angular_velocity: np.ndarray  # (n, 3) rad/s
+    rested: bool  # True if it came to rest before the tick cap
+
+    @property
+    def ticks(self) -> int:
+        return len(self.position)
+
+    def sampled_velocities(self, ticks=SAMPLE_TICKS) -> np.ndarray:
+        """Linear velocity at the end of each sample tick (6, 3); after the run ended at rest it is 0."""
+        out = np.zeros((len(ticks), 3))
+        for i, t in enumerate(ticks):
+            if t <= self.ticks:
+                out[i] = self.linear_velocity[t - 1]
+            elif not self.rested:  # cut off by the tick cap before this sample: keep the last velocity
+                out[i] = self.linear_velocity[-1]
+        return out
+
+
+def yaw_quaternion(yaw: float) -> tuple[float, float, float, float]:
+    return (0.0, 0.0, math.sin(yaw / 2.0), math.cos(yaw / 2.0))
+
+
+class Simulator:
+    """One scene rebuilt in its own pybullet DIRECT client: settle once, then push any object many times."""
+
+    def __init__(self, scene: Scene, config: PhysicsConfig = PhysicsConfig()):
+        import pybullet
+
+        self.p = pybullet
+        self.config = config
+        self.scene = scene
+        self.client = pybullet.connect(pybullet.DIRECT)
+        self.body_of: dict[int, int] = {}  # object id -> pybullet body id
+        self.unstable: set[int] = set()  # object ids that moved while settling
+        self.ignored_pairs: list[tuple[int, int]] = []  # object id pairs that overlap at rest
+        self._state: int | None = None
+        self._dynamics: dict[int, tuple[float, np.ndarray]] = {}  # body id -> (mass, local inertia diagonal)
+        self._build()
+
+    # ---- construction ---------------------------------------------------------------------------------------
+    def _call(self, fn, *args, **kwargs):
+        return fn(*args, physicsClientId=self.client, **kwargs)
+
+    def _build(self) -> None:
+        p, c = self.p, self.config
+        self._call(p.resetSimulation)
+        self._call(p.setGravity, 0.0, 0.0, -c.gravity)
+        self._call(
+            p.setPhysicsEngineParameter,
+            fixedTimeStep=c.dt,
+            numSubSteps=c.substeps if c.substeps > 1 else 0,
+            numSolverIterations=c.solver_iterations,
+            deterministicOverlappingPairs=1,
+        )
+        layout = self.scene.layout
+        floor_z = layout.floor_z if layout is not None else 0.0
+        self.floor = self._box([0.0, 0.0, floor_z - 0.5], [c.floor_size, c.floor_size, 0.5], 0.0, mass=0.0)
+        self.walls = []
+        if layout is not None:
+            height = layout.ceiling_z - layout.floor_z
+            # The room's inside: the floor polygon's centroid, else the camera's side of every wall.
+            inside = layout.floor.mean(axis=0) if layout.floor is not None else self.scene.camera.position[:2]
+            for seg in layout.walls:
+                a, b = np.asarray(seg, float)
+                length = float(np.linalg.norm(b - a))
+                direction = (b - a) / length
+                normal = np.array([-direction[1], direction[0]])  # left of a->b
+                mid = (a + b) / 2.0
+                if np.dot(inside - mid, normal) < 0:
+                    normal = -normal  # make the normal point into the room
+                centre = mid - normal * c.wall_thickness / 2.0  # the wall's inner face lies on the segment
+                yaw = math.atan2(direction[1], direction[0])
+                half = [length / 2.0 + c.wall_thickness, c.wall_thickness / 2.0, height / 2.0]
+                self.walls.append(self._box([*centre, floor_z + height / 2.0], half, yaw, mass=0.0))
+        for obj in self.scene.objects:
+            mass = 0.0 if obj.immovable else c.mass
+            self.body_of[obj.id] = self._box(obj.box.center, obj.box.half_extents, obj.box.yaw, mass=mass)
+        self._ignore_overlapping_pairs()
+        self._settle()
+
+    def _box(self, centre, half_extents, yaw: float, mass: float) -> int:
+        p, c = self.p, self.config
+        shape = self._call(p.createCollisionShape, p.GEOM_BOX, halfExtents=[float(h) for h in half_extents])
+        body = self._call(
+            p.createMultiBody,
+            baseMass=mass,
+            baseCollisionShapeIndex=shape,
+            basePosition=[float(x) for x in centre],
+            baseOrientation=yaw_quaternion(yaw),
+            useMaximalCoordinates=c.maximal_coordinates,
+        )
+        self._call(
+            p.changeDynamics,
+            body,
+            -1,
+            lateralFriction=c.friction,
+            restitution=c.restitution,
+            linearDamping=c.linear_damping,
+            angularDamping=c.angular_damping,
+            collisionMargin=c.collision_margin,
+        )
+        info = self._call(p.getDynamicsInfo, body, -1)
+        self._dynamics[body] = (info[0], np.array(info[2]))  # mass, local inertia diagonal: fixed once built
+        return body
+
+    def _ignore_overlapping_pairs(self) -> None:
+        p, tol = self.p, self.config.overlap_tolerance
+        self._call(p.performCollisionDetection)
+        id_of = {b: o for o, b in self.body_of.items()}
+        pairs = set()
+        for contact in self._call(p.getContactPoints):
+            a, b, distance = contact[1], contact[2], contact[8]
+            if a in id_of and b in id_of and distance < -tol:
+                pairs.add((min(id_of[a], id_of[b]), max(id_of[a], id_of[b])))
+        for oa, ob in sorted(pairs):
+            self._call(p.setCollisionFilterPair, self.body_of[oa], self.body_of[ob], -1, -1, 0)
+        self.ignored_pairs = sorted(pairs)
+
+    def _settle(self) -> None:
+        p, c = self.p, self.config
+        movable = [o.id for o in self.scene.objects if not o.immovable]
+        start = {o: np.array(self._call(p.getBasePositionAndOrientation, self.body_of[o])[0]) for o in movable}
+        for _ in range(c.settle_ticks):
+            self._call(p.stepSimulation)
+        for o in movable:
+            body = self.body_of[o]
+            pos = np.array(self._call(p.getBasePositionAndOrientation, body)[0])
+            if np.linalg.norm(pos - start[o]) > c.settle_tolerance:
+                self.unstable.add(o)
+            self._call(p.resetBaseVelocity, body, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+        self._state = self._call(p.saveState)
+
+    # ---- queries --------------------------------------------------------------------------------------------
+    def pose(self, object_id: int) -> tuple[np.ndarray, np.ndarray]:
+        pos, orn = self._call(self.p.getBasePositionAndOrientation, self.body_of[object_id])
+        return np.array(pos), np.array(orn)
+
+    # ---- pushing --------------------------------------------------------------------------------------------
+    def push(self, object_id: int, point, impulse) -> Trajectory:
+        """Apply ``impulse`` (N s, world frame) at world ``point`` of the object, from the settled state.
+
+        The impulse is applied before tick 1 as an instantaneous change of momentum (dv = J / m,
+        dw = I^-1 (r x J)); the run ends when the object rests (both L1 norms under the thresholds) or at the
+        tick cap.
+        """
+        p, c = self.p, self.config
+        self.scene.object(object_id)  # a SceneError naming the known ids if there is no such object
+        self._call(p.restoreState, self._state)
+        body = self.body_of[object_id]
+        position = np.zeros((c.max_ticks, 3))
+        orientation = np.zeros((c.max_ticks, 4))
+        linear = np.zeros((c.max_ticks, 3))
+        angular = np.zeros((c.max_ticks, 3))
+        if self._dynamics[body][0] > 0:  # an immovable body (mass 0) takes no impulse
+            lin, ang = self.velocities_after_impulse(body, np.asarray(point, float), np.asarray(impulse, float))
+            self._call(p.resetBaseVelocity, body, lin, ang)
+        rested = False
+        n = 0
+        step, get_pose, get_velocity = p.stepSimulation, p.getBasePositionAndOrientation, p.getBaseVelocity
+        cid = self.client
+        while n < c.max_ticks:
+            step(physicsClientId=cid)
+            pos, orn = get_pose(body, physicsClientId=cid)
+            lin, ang = get_velocity(body, physicsClientId=cid)
+            position[n], orientation[n], linear[n], angular[n] = pos, orn, lin, ang
+            n += 1
+            if n >= c.min_ticks and (
+                abs(lin[0]) + abs(lin[1]) + abs(lin[2]) < c.rest_linear
+                and abs(ang[0]) + abs(ang[1]) + abs(ang[2]) < c.rest_angular
+            ):
+                rested = True
+                break
+        return Trajectory(position[:n], orientation[:n], linear[:n], angular[:n], rested)
+
+    def velocities_after_impulse(self, body: int, point: np.ndarray, impulse: np.ndarray):
+        """Linear and angular velocity of ``body`` right after ``impulse`` at ``point`` (lists, world frame)."""
+        p = self.p
+        mass, inertia_local = self._dynamics[body]
+        pos, orn = self._call(p.getBasePositionAndOrientation, body)
+        lin, ang = self._call(p.getBaseVelocity, body)
+        R = np.array(self._call(p.getMatrixFromQuaternion, orn)).reshape(3, 3)
+        inertia_world_inv = R @ np.diag(1.0 / inertia_local) @ R.T
+        r = point - np.array(pos)
+        new_lin = np.array(lin) + impulse / mass
+        new_ang = np.array(ang) + inertia_world_inv @ np.cross(r, impulse)
+        return new_lin.tolist(), new_ang.tolist()
+
+    def close(self) -> None:
+        if self.client is not None:
+            self.p.disconnect(physicsClientId=self.client)
+            self.client = None
+
+    def __enter__(self) -> "Simulator":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -1,0 +1,239 @@
+"""The run config and its profiles.
+
+A run is described by one :class:`RunConfig`, resolved in this order (later wins), and saved with the run
+(MLflow params, ``config.yaml`` artifact, every checkpoint's hyper-parameters):
+
+1. the dataclass defaults below;
+2. the profile YAML (``configs/<profile>.yaml``, or a path): its ``defaults:`` mapping, then each entry of its
+   ``models:`` mapping whose key (a glob such as ``"resnet*"``) matches the model name, in file order;
+3. command-line options (``--seed``, ``--max-steps``, ``--pretrained``, ``--data``) and ``--set KEY=VALUE``
+   overrides (VALUE read as YAML; ``model_kwargs.hidden=32`` sets one model argument).
+
+Profiles shipped: ``quick`` (the default; a few CPU minutes at a reduced input size, narrow fc6 / fc7, from
+scratch) and ``paper`` (the paper's section 5 recipe, for a GPU: 227 px AlexNet / 224 px ResNet input,
+batch 128 / 96, 15k / 35k iterations, SGD with the learning rate going from 1e-2 to 1e-4, ImageNet init).
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import math
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from benchmark.errors import ConfigError
+
+DEFAULT_PROFILE = "quick"
+
+
+@dataclass
+class RunConfig:
+    # -- what
+    profile: str = DEFAULT_PROFILE  # the profile this config was resolved from (name or YAML path)
+    model: str = "resnet_depth"  # a registered model name (`forscene-bench models`)
+    model_kwargs: dict = field(default_factory=dict)  # extra arguments of the model factory
+    pretrained: str = "none"  # image / force tower init: "none" | "imagenet" | path to a state dict
+    data: str | None = None  # dataset folder; None: the default dataset (built on first use)
+    default_scenes: int = 200  # scenes of the default procedural dataset when it is built on first use
+    seed: int = 0  # seeds python, numpy, torch and the loader's shuffling (lightning.seed_everything)
+    # -- inputs
+    input_size: Any = 64  # model input, px: an int (square) or [H, W]
+    batch_size: int = 64  # training batch
+    eval_batch_size: int = 256  # validation / test batch
+    num_workers: int = 0  # data loader processes (0: in process; the cache makes loading cheap)
+    force_sigma_min_px: float = 0.0  # force blob sigma at least this many input px (0: REFERENCE's 5 source px)
+    hflip: bool = False  # mirror augmentation of training pushes (image, box, point, azimuth, labels)
+    # -- optimisation
+    max_steps: int = 600  # optimiser steps (the paper's iterations)
+    optimizer: str = "sgd"  # "sgd" (momentum) | "adamw"
+    lr: float = 1e-2  # learning rate at step 0
+    lr_final: float = 1e-4  # learning rate at max_steps (geometric decay per step)
+    momentum: float = 0.9  # SGD momentum (adamw: beta1)
+    weight_decay: float = 5e-4  # L2 penalty (SGD) / decoupled decay (adamw)
+    gradient_clip: float | None = None  # clip the gradient norm at this value (None: no clipping)
+    class_weight_power: float = 1.0  # q_t = (1 / frequency) ** power; 1 is the paper's inverse frequency
+    # -- schedule of evaluation and checkpoints
+    val_every_n_epochs: int = 1  # validate (and keep the best checkpoint by val exact) every N epochs
+    checkpoint_every_n_steps: int = 50  # write last.ckpt every N steps (what --resume continues from)
+    # -- execution
+    precision: str = "32-true"  # Lightning precision ("bf16-mixed", "16-mixed" on a GPU)
+    channels_last: bool = False  # NHWC memory format (faster convolutions on recent GPUs)
+    accelerator: str = "auto"  # Lightning accelerator ("cpu", "gpu", "auto")
+    threads: int | None = None  # torch intra-op threads; None: torch's default (one per core)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict, source: str = "config") -> "RunConfig":
+        config = cls()
+        apply_mapping(config, values, source)
+        return config
+
+    @property
+    def size(self) -> tuple[int, int]:
+        from benchmark.inputs.datamodule import as_size
+
+        return as_size(self.input_size)
+
+
+_FIELDS = {f.name: f for f in fields(RunConfig)}
+
+
+def _coerce(key: str, value, source: str):
+    """``value`` checked against the field's default type (ints accepted for floats)."""
+    default = getattr(RunConfig(), key)
+    if key == "input_size":
+        ok = isinstance(value, int) or (isinstance(value, (list, tuple)) and len(value) == 2
+                                         and all(isinstance(v, int) for v in value))
+        if not ok or (isinstance(value, int) and value < 1):
+            raise ConfigError(f"{source}: input_size must be a positive int or [H, W], got {value!r}")
+        return list(value) if isinstance(value, (list, tuple)) else value
+    if value is None:
+        if key in ("data", "gradient_clip", "threads"):
+            return None
+        raise ConfigError(f"{source}: {key} may not be null")
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ConfigError(f"{source}: {key} must be true or false, got {value!r}")
+    elif isinstance(default, int) or key == "threads":
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{source}: {key} must be an integer, got {value!r}")
+    elif isinstance(default, float) or key == "gradient_clip":
+        if isinstance(value, str):  # YAML 1.1 reads "1e-3" (no dot) as a string
+            try:
+                value = float(value)
+            except ValueError:
+                pass
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ConfigError(f"{source}: {key} must be a number, got {value!r}")
+        value = float(value)
+    elif isinstance(default, dict):
+        if not isinstance(value, dict):
+            raise ConfigError(f"{source}: {key} must be a mapping, got {value!r}")
+    elif not isinstance(value, str):
+        value = str(value)
+    return value
+
+
+def apply_mapping(config: RunConfig, values: dict, source: str) -> RunConfig:
+    """Set ``config``'s fields from ``values`` (model_kwargs merge); ConfigError names an unknown key."""
+    if not isinstance(values, dict):
+        raise ConfigError(f"{source}: expected a mapping of config keys, got {type(values).__name__}")
+    for key, value in values.items():
+        if key not in _FIELDS:
+            raise ConfigError(f"{source}: unknown config key {key!r}; known keys: {', '.join(_FIELDS)}")
+        value = _coerce(key, value, source)
+        if key == "model_kwargs":
+            value = {**config.model_kwargs, **value}
+        setattr(config, key, value)
+    return config
+
+
+def profiles_dir() -> Path:
+    """The shipped profiles: the repository's ``configs/``, installed as the package ``benchmark.profiles``."""
+    from importlib.resources import files
+
+    return Path(str(files("benchmark.profiles")))
+
+
+def profile_path(profile: str) -> Path:
+    """A profile name (``quick``, ``paper``) or a YAML path -> the file; ConfigError lists the known ones."""
+    path = Path(profile)
+    if path.suffix in (".yaml", ".yml") or path.is_file():
+        if not path.is_file():
+            raise ConfigError(f"{path}: profile file not found")
+        return path
+    folder = profiles_dir()
+    candidate = folder / f"{profile}.yaml"
+    if candidate.is_file():
+        return candidate
+    known = sorted(p.stem for p in folder.glob("*.yaml"))
+    raise ConfigError(f"unknown profile {profile!r}; known profiles: {', '.join(known) or 'none found'} "
+                      f"(in {folder}), or pass a YAML file")
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """``KEY=VALUE`` (VALUE as YAML) -> (key, value); ``model_kwargs.NAME=VALUE`` -> ("model_kwargs", {...})."""
+    import yaml
+
+    if "=" not in text:
+        raise ConfigError(f"--set: expected KEY=VALUE, got {text!r}")
+    key, raw = text.split("=", 1)
+    key = key.strip()
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else None
+    except yaml.YAMLError as e:
+        raise ConfigError(f"--set {key}: value {raw!r} is not valid YAML ({e})") from None
+    if key.startswith("model_kwargs."):
+        return "model_kwargs", {key.split(".", 1)[1]: value}
+    return key, value
+
+
+def resolve_config(model: str, profile: str = DEFAULT_PROFILE, overrides: dict | None = None,
+                   sets: list[str] | tuple[str, ...] = ()) -> RunConfig:
+    """The run config of ``model`` under ``profile``, then ``overrides`` (CLI options), then ``sets``."""
+    import yaml
+
+    path = profile_path(profile)
+    try:
+        doc = yaml.safe_load(path.read_text()) or {}
+    except (OSError, yaml.YAMLError) as e:
+        raise ConfigError(f"{path}: unreadable profile ({e})") from None
+    if not isinstance(doc, dict) or not set(doc) <= {"description", "defaults", "models"}:
+        raise ConfigError(f"{path}: a profile has the top-level keys description, defaults, models; "
+                          f"got {sorted(doc) if isinstance(doc, dict) else type(doc).__name__}")
+    config = RunConfig(profile=profile, model=model)
+    apply_mapping(config, doc.get("defaults") or {}, f"{path}: defaults")
+    for pattern, values in (doc.get("models") or {}).items():
+        if fnmatch.fnmatchcase(model, str(pattern)):
+            apply_mapping(config, values or {}, f"{path}: models.{pattern}")
+    apply_mapping(config, {k: v for k, v in (overrides or {}).items() if v is not None}, "command line")
+    for text in sets:
+        key, value = parse_override(text)
+        apply_mapping(config, {key: value}, f"--set {text}")
+    config.profile, config.model = profile, model
+    if str(config.pretrained).lower() != "none":
+        from benchmark.registry import model_entry
+
+        for key, value in model_entry(model).pretrained_kwargs.items():  # e.g. a narrowed fc6 / fc7 back to 4096
+            if key in config.model_kwargs:
+                config.model_kwargs[key] = value
+    check_config(config)
+    return config
+
+
+def check_config(config: RunConfig) -> None:
+    if config.max_steps < 1:
+        raise ConfigError(f"max_steps must be >= 1, got {config.max_steps}")
+    if config.batch_size < 1 or config.eval_batch_size < 1:
+        raise ConfigError("batch_size and eval_batch_size must be >= 1")
+    if config.optimizer not in ("sgd", "adamw"):
+        raise ConfigError(f"optimizer must be 'sgd' or 'adamw', got {config.optimizer!r}")
+    if not (config.lr > 0 and config.lr_final > 0):
+        raise ConfigError("lr and lr_final must be positive")
+    if config.val_every_n_epochs < 1 or config.checkpoint_every_n_steps < 1:
+        raise ConfigError("val_every_n_epochs and checkpoint_every_n_steps must be >= 1")
+
+
+def config_yaml(config: RunConfig) -> str:
+    import yaml
+
+    return yaml.safe_dump(config.to_dict(), sort_keys=False)
+
+
+def flat_params(config: RunConfig) -> dict[str, str]:
+    """The config as flat MLflow params: ``model_kwargs.hidden`` etc., values as strings."""
+    out: dict[str, str] = {}
+    for key, value in config.to_dict().items():
+        if isinstance(value, dict):
+            for k, v in sorted(value.items()):
+                out[f"{key}.{k}"] = str(v)
+            if not value:
+                out[key] = "{}"
+        else:
+            out[key] = str(value)
+    return out
+
+

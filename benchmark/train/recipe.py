@@ -1,0 +1,193 @@
+"""The training recipe: the LightningModule around any registered model, the Trainer, checkpoints.
+
+The recipe (:class:`SequenceRecipe`, "system apart from model"): the model is any registered network with
+``forward(batch) -> (B, 6, 18)`` logits; the loss is the paper's E(V, O) = -1/T sum_t q_t(v_t) log o_t[v_t]
+over the 6 stop-padded steps, averaged over the batch, with q_t from :func:`benchmark.inputs.datamodule.class_weights`;
+SGD (momentum, weight decay) with a learning rate decaying geometrically, step by step, from ``lr`` to
+``lr_final`` at ``max_steps``; greedy decoding cut at the first stop for validation and test.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytorch_lightning as pl
+import torch
+import torch.nn.functional as F
+
+from benchmark.errors import CheckpointError, ConfigError
+from benchmark.train.config import RunConfig
+
+# ------------------------------------------------------------------------------------------ the model
+
+
+def needs_depth(model_name: str) -> bool:
+    """Whether the registered model reads the depth channel (its input contract)."""
+    from benchmark.registry import model_info
+
+    return "depth" in model_info(model_name)["input_contract"]["inputs"]
+
+
+def build_model(config: RunConfig, pretrained: str | None = None):
+    """The registered network of ``config`` (``pretrained`` overrides ``config.pretrained``, e.g. "none" when
+    the weights come from a checkpoint anyway)."""
+    from benchmark.registry import create_model
+
+    kwargs = dict(config.model_kwargs)
+    spec = config.pretrained if pretrained is None else pretrained
+    if str(spec).lower() != "none":
+        kwargs["pretrained"] = spec
+    try:
+        return create_model(config.model, **kwargs)
+    except TypeError as e:
+        raise ConfigError(f"model {config.model!r}: bad model_kwargs {kwargs} ({e})") from None
+    except ValueError as e:  # e.g. pretrained with a narrowed fc6 / fc7
+        raise ConfigError(f"model {config.model!r}: {e}") from None
+
+
+# ------------------------------------------------------------------------------------------ the recipe
+
+
+def weighted_sequence_loss(logits: torch.Tensor, labels: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """The paper's E(V, O): ``logits`` (B, T, C), ``labels`` (B, T), ``weights`` q (T, C) -> scalar.
+
+    -1/T sum_t q_t(v_t) log softmax(logits_t)[v_t], averaged over the batch.
+    """
+    b, t, c = logits.shape
+    nll = F.cross_entropy(logits.reshape(b * t, c).float(), labels.reshape(b * t), reduction="none").view(b, t)
+    q = weights[torch.arange(t, device=labels.device)[None, :], labels]  # (B, T) q_t(v_t)
+    return (q * nll).mean()
+
+
+def predict_labels(logits: torch.Tensor) -> torch.Tensor:
+    """Greedy decoding: argmax per step, every step after the first stop is stop. (B, T) int64."""
+    from benchmark.labels.directions import terminate
+
+    return terminate(logits.argmax(dim=-1))
+
+
+class SequenceRecipe(pl.LightningModule):
+    """The paper's recipe around any registered model: weighted cross entropy, SGD, greedy decoding."""
+
+    def __init__(self, model: torch.nn.Module, config: RunConfig, class_weights):
+        super().__init__()
+        self.model = model
+        self.config = config
+        class_weights = torch.as_tensor(class_weights, dtype=torch.float32)  # (T, C) q_t
+        self.save_hyperparameters({"config": config.to_dict()})  # in every checkpoint: rebuilds the model
+        self.register_buffer("class_weights", class_weights)
+        self._outputs: dict[str, list] = {"val": [], "test": []}
+        self.test_rows: torch.Tensor | None = None  # (N,) rows of the test split, after a test run
+        self.test_predictions: torch.Tensor | None = None  # (N, 6)
+        self.val_metrics: dict[str, float] = {}
+        if config.channels_last:
+            self.model = self.model.to(memory_format=torch.channels_last)
+
+    def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        if self.config.channels_last:
+            batch = {k: (v.contiguous(memory_format=torch.channels_last) if v.ndim == 4 else v)
+                     for k, v in batch.items()}
+        return self.model(batch)  # (B, T, C) logits
+
+    def training_step(self, batch, batch_idx):
+        loss = weighted_sequence_loss(self(batch), batch["labels"], self.class_weights)
+        self.log("train/loss", loss, on_step=False, on_epoch=True, prog_bar=True, batch_size=len(batch["labels"]))
+        return loss
+
+    def _eval_step(self, batch, stage: str) -> None:
+        logits = self(batch)
+        loss = weighted_sequence_loss(logits, batch["labels"], self.class_weights)
+        self.log(f"{stage}/loss", loss, on_step=False, on_epoch=True, batch_size=len(batch["labels"]))
+        self._outputs[stage].append((batch["row"].cpu(), predict_labels(logits).cpu(), batch["labels"].cpu()))
+
+    def validation_step(self, batch, batch_idx):
+        self._eval_step(batch, "val")
+
+    def test_step(self, batch, batch_idx):
+        self._eval_step(batch, "test")
+
+    def _gather(self, stage: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        rows, preds, labels = (torch.cat(x) for x in zip(*self._outputs[stage]))
+        self._outputs[stage] = []
+        return rows, preds, labels
+
+    def on_validation_epoch_end(self) -> None:
+        if not self._outputs["val"]:
+            return
+        from benchmark.eval.metrics import evaluate
+
+        _, preds, labels = self._gather("val")
+        m = evaluate(labels.numpy(), preds.numpy(), n_boot=1)
+        self.val_metrics = {f"val/{k}": float(m[k]) for k in ("exact", "exact_moving", "knear_1", "edit_1")}
+        self.log_dict(self.val_metrics, prog_bar=False)
+
+    def on_test_epoch_end(self) -> None:
+        if self._outputs["test"]:
+            self.test_rows, self.test_predictions, _ = self._gather("test")
+
+    def configure_optimizers(self):
+        c = self.config
+        if c.optimizer == "sgd":
+            opt = torch.optim.SGD(self.parameters(), lr=c.lr, momentum=c.momentum, weight_decay=c.weight_decay)
+        else:
+            opt = torch.optim.AdamW(self.parameters(), lr=c.lr, betas=(c.momentum, 0.999), weight_decay=c.weight_decay)
+        ratio, steps = c.lr_final / c.lr, max(1, c.max_steps)
+        sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: ratio ** (min(s, steps) / steps))
+        return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step", "frequency": 1}}
+
+
+def make_recipe(config: RunConfig, class_weights, pretrained: str | None = None) -> SequenceRecipe:
+    return SequenceRecipe(build_model(config, pretrained), config, class_weights)
+
+
+def set_determinism(seed: int, threads: int | None = None) -> None:
+    """Seeds everything (``lightning.seed_everything``) and fixes torch's thread count if asked."""
+    pl.seed_everything(seed, workers=True, verbose=False)
+    if threads:
+        torch.set_num_threads(threads)
+
+
+def build_trainer(config: RunConfig, run_dir: Path | None, callbacks=(), progress: bool = True, **overrides):
+    """A Lightning Trainer for ``config``: max_steps, last / best checkpoints under ``run_dir/checkpoints``,
+    deterministic algorithms (warn-only: some CUDA kernels have none), no Lightning logger (MLflow is
+    driven by ``benchmark.tracking``)."""
+    from pytorch_lightning.callbacks import ModelCheckpoint
+
+    cbs = list(callbacks)
+    if run_dir is not None:
+        ckpt_dir = Path(run_dir) / "checkpoints"
+        cbs.append(ModelCheckpoint(dirpath=ckpt_dir, filename="last", every_n_train_steps=config.checkpoint_every_n_steps,
+                                   save_top_k=1, monitor=None, enable_version_counter=False, save_on_train_epoch_end=False))
+        cbs.append(ModelCheckpoint(dirpath=ckpt_dir, filename="best", monitor="val/exact", mode="max", save_top_k=1,
+                                   save_weights_only=True, enable_version_counter=False))
+    kwargs = dict(
+        max_steps=config.max_steps, max_epochs=-1, accelerator=config.accelerator, devices=1,
+        precision=config.precision, deterministic="warn", logger=False, callbacks=cbs,
+        enable_checkpointing=run_dir is not None, enable_progress_bar=progress, enable_model_summary=False,
+        check_val_every_n_epoch=config.val_every_n_epochs, num_sanity_val_steps=0,
+        gradient_clip_val=config.gradient_clip, default_root_dir=str(run_dir) if run_dir else None,
+    )
+    kwargs.update(overrides)
+    return pl.Trainer(**kwargs)
+
+
+def load_checkpoint(path) -> tuple[torch.nn.Module, RunConfig]:
+    """A checkpoint written by ``forscene-bench run`` -> (model in eval mode on CPU, its config)."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: checkpoint not found")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=False)  # our own files: Lightning pickles
+    except Exception as e:
+        raise CheckpointError(f"{path}: not a readable checkpoint ({e})") from None
+    hp = ckpt.get("hyper_parameters", {}) if isinstance(ckpt, dict) else {}
+    if "config" not in hp or "state_dict" not in ckpt:
+        raise CheckpointError(f"{path}: not a checkpoint written by `forscene-bench run` (no config in it)")
+    config = RunConfig.from_dict(hp["config"], f"{path}: config")
+    model = build_model(config, pretrained="none")  # the weights come from the checkpoint
+    state = {k[len("model."):]: v for k, v in ckpt["state_dict"].items() if k.startswith("model.")}
+    try:
+        model.load_state_dict(state)
+    except RuntimeError as e:
+        raise CheckpointError(f"{path}: weights do not fit model {config.model!r} ({e})") from None
+    return model.eval(), config

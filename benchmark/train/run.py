@@ -1,0 +1,278 @@
+"""``forscene-bench run``: train one registered model, test it, and record everything in one MLflow run.
+
+Order of work: resolve the dataset (the default one is built on first use) -> start (or reopen, with
+``--resume``) the MLflow run and its folder ``runs/<run_id>/`` -> seed everything -> build the input cache,
+the model and the recipe -> fit to ``max_steps`` (``last.ckpt`` every ``checkpoint_every_n_steps``,
+``best.ckpt`` by validation exact accuracy) -> test the best checkpoint (the last one if no validation ran)
+-> evaluate against the most-frequent-sequence baseline -> log metrics, predictions and figures.
+
+A killed run (its MLflow status stays RUNNING, or FAILED / KILLED after an exception or Ctrl-C) is continued
+by the same command with ``--resume``: the newest unfinished run of the same model, profile, seed and
+dataset is reopened, its saved config is used (the command line's is ignored), and Lightning restores the
+optimiser, scheduler and loop state from ``last.ckpt``, so it ends at the same total step count.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from benchmark.errors import CheckpointError
+from benchmark.data.build import load_manifest
+from benchmark.train.config import RunConfig, config_yaml, flat_params
+
+DEFAULT_DATA = Path("data") / "forscene-procedural"  # relative to the current directory
+FIG6_SAMPLES = 12  # test samples in the Figure 6 grid
+SUMMARY_KEYS = ("exact", "exact_moving", "exact_ci_low", "exact_ci_high", "knear_1", "knear_2", "knear_3",
+                "knear_4", "edit_1", "edit_2", "edit_3", "edit_4", "edit_5")
+
+
+@dataclass
+class RunResult:
+    run_id: str
+    run_dir: Path
+    tracking_uri: str
+    config: RunConfig
+    metrics: dict  # test metrics of the model (evaluator keys)
+    baseline: dict  # test metrics of the most-frequent-sequence baseline
+    global_step: int
+    wall_s: float
+    artifacts: list[str] = field(default_factory=list)
+
+    def table(self):
+        """Test metrics (%) of the model beside the most-frequent-sequence baseline, a pandas DataFrame."""
+        import pandas as pd
+
+        rows = {k: [100.0 * self.metrics[k], 100.0 * self.baseline[k]] for k in SUMMARY_KEYS}
+        df = pd.DataFrame.from_dict(rows, orient="index", columns=[self.config.model, "most-frequent"])
+        df.index.name = f"test (%), n={self.metrics['n']}"
+        return df.round(2)
+
+
+def log(message: str) -> None:
+    import sys
+
+    print(f"[forscene-bench] {message}", file=sys.stderr, flush=True)
+
+
+def quiet_backends() -> None:
+    """Lightning's and MLflow's info chatter (GPU/TPU banners, tips, table creation) off; warnings stay."""
+    import logging
+    import warnings
+
+    import mlflow  # noqa: F401  (it sets its loggers' levels when imported: import it first, then override)
+
+    for name in ("pytorch_lightning", "lightning_fabric", "mlflow", "alembic"):
+        logging.getLogger(name).setLevel(logging.WARNING)
+    warnings.filterwarnings("ignore", message=".*LeafSpec.*")  # a deprecation inside Lightning itself
+    warnings.filterwarnings("ignore", message=".*does not have many workers.*")  # num_workers=0 is our choice
+    warnings.filterwarnings("ignore", message=".*Checkpoint directory .* exists and is not empty.*")  # --resume
+
+
+def ensure_dataset(config: RunConfig, progress: bool = True) -> Path:
+    """The dataset folder of ``config``; the default procedural dataset is built on first use."""
+    if config.data is not None:
+        path = Path(config.data)
+        load_manifest(path)  # DatasetError: missing or another format
+        return path
+    path = DEFAULT_DATA
+    if not (path / "manifest.json").exists():
+        from benchmark.data.build import BuildConfig, build_dataset
+        from benchmark.scenes.sources import ProceduralSource
+
+        log(f"default dataset {path} not found: building it ({config.default_scenes} procedural scenes, "
+            "2 workers; a few minutes, once)")
+        build_dataset(ProceduralSource(scenes=config.default_scenes), path, BuildConfig(seed=0), workers=2,
+                      progress=progress)
+    load_manifest(path)
+    return path
+
+
+def _run_tags(config: RunConfig, manifest: dict) -> dict:
+    """The tags that identify "the same run" for --resume."""
+    return {"forscene.model": config.model, "forscene.profile": config.profile, "seed": config.seed,
+            "dataset.checksum": manifest["checksum"]}
+
+
+def _open_run(tracker, config: RunConfig, manifest: dict, runs_dir: Path, resume) -> tuple[str, RunConfig, Path | None]:
+    """(run id, config to use, checkpoint to resume from or None)."""
+    key = {k: str(v) for k, v in _run_tags(config, manifest).items()}
+    if resume:
+        if resume == "latest":
+            candidates = [r for r in tracker.find_resumable(key)  # newest first, with a checkpoint to go on from
+                          if (Path(r.data.tags.get("forscene.run_dir", runs_dir / r.info.run_id))
+                              / "checkpoints" / "last.ckpt").is_file()]
+            if not candidates:
+                raise CheckpointError(
+                    f"--resume: no unfinished run with a checkpoint of model {config.model!r}, profile "
+                    f"{config.profile!r}, seed {config.seed} on dataset {manifest['checksum'][:12]} in {tracker.uri}")
+            run = candidates[0]
+        else:
+            try:
+                run = tracker.get_run(resume)
+            except Exception as e:
+                raise CheckpointError(f"--resume {resume}: no such run in {tracker.uri} ({e})") from None
+        run_dir = Path(run.data.tags.get("forscene.run_dir", runs_dir / run.info.run_id))
+        ckpt = run_dir / "checkpoints" / "last.ckpt"
+        saved = run_dir / "config.yaml"
+        if not ckpt.is_file() or not saved.is_file():
+            raise CheckpointError(f"--resume: run {run.info.run_id} has no {ckpt.name} / config.yaml in {run_dir} "
+                                  "(killed before its first checkpoint? start it again without --resume)")
+        import yaml
+
+        resumed = RunConfig.from_dict(yaml.safe_load(saved.read_text()), str(saved))
+        if resumed.to_dict() != {**config.to_dict(), "data": resumed.data}:
+            log(f"--resume: using the run's saved config {saved} (command-line settings ignored)")
+        tracker.reopen(run.info.run_id)
+        return run.info.run_id, resumed, ckpt
+    run_id = tracker.start(run_name=f"{config.model}-{config.profile}-s{config.seed}", tags=key)
+    return run_id, config, None
+
+
+def _provenance_tags(config: RunConfig, manifest: dict, data: Path, run_dir: Path) -> dict:
+    from benchmark import __version__
+    from benchmark.tracking import git_commit, hardware
+
+    return {
+        "dataset.checksum": manifest["checksum"], "dataset.format_version": manifest["format_version"],
+        "dataset.path": str(data.resolve()), "dataset.source": manifest.get("source", ""),
+        "package.version": __version__, "git.commit": str(git_commit()), "seed": config.seed,
+        "forscene.run_dir": str(run_dir.resolve()), **hardware(),
+    }
+
+
+def run_experiment(config: RunConfig, *, tracking_uri: str | None = None, runs_dir="runs", resume=None,
+                   progress: bool = True, callbacks=(), trainer_overrides: dict | None = None) -> RunResult:
+    """Train, test and track one run (see the module docstring). ``resume``: None, "latest" or a run id.
+
+    ``callbacks`` / ``trainer_overrides`` go to the Lightning Trainer (tests use them to stop a run early).
+    """
+    t0 = time.perf_counter()
+    from benchmark.tracking import MlflowCallback, Tracker, resolve_tracking_uri
+
+    quiet_backends()
+
+    runs_dir = Path(runs_dir)
+    data = ensure_dataset(config, progress)
+    manifest = load_manifest(data)
+    uri = resolve_tracking_uri(tracking_uri, runs_dir)
+    if uri.startswith("sqlite:///"):
+        Path(uri[len("sqlite:///"):]).parent.mkdir(parents=True, exist_ok=True)
+    tracker = Tracker(uri)
+    run_id, config, resume_ckpt = _open_run(tracker, config, manifest, runs_dir, resume)
+    config.data = str(data)
+    run_dir = runs_dir / run_id
+    log(f"MLflow run {run_id} ({uri}); run folder {run_dir}")
+    status = "FAILED"
+    try:
+        result = _train_and_test(config, tracker, run_id, run_dir, data, manifest, resume_ckpt, progress,
+                                 [MlflowCallback(tracker), *callbacks], trainer_overrides or {}, t0)
+        status = "FINISHED"
+        return result
+    except KeyboardInterrupt:
+        status = "KILLED"
+        raise
+    finally:
+        tracker.end(status)
+
+
+def _train_and_test(config, tracker, run_id, run_dir, data, manifest, resume_ckpt, progress, callbacks,
+                    trainer_overrides, t0) -> RunResult:
+    import torch
+
+    from benchmark.eval.metrics import evaluate, most_frequent_sequence_baseline
+    from benchmark.inputs.datamodule import ForSceneDataModule, InputConfig
+    from benchmark.train.recipe import build_trainer, make_recipe, needs_depth, set_determinism
+
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "config.yaml").write_text(config_yaml(config))
+    if resume_ckpt is None:
+        tracker.log_params(flat_params(config))
+        tracker.set_tags(_provenance_tags(config, manifest, data, run_dir))
+        tracker.log_artifact(run_dir / "config.yaml")
+
+    set_determinism(config.seed, config.threads)
+    dm = ForSceneDataModule(data, InputConfig(size=config.size, depth=needs_depth(config.model),
+                                              batch_size=config.batch_size, eval_batch_size=config.eval_batch_size,
+                                              num_workers=config.num_workers, seed=config.seed,
+                                              force_sigma_min_px=config.force_sigma_min_px, hflip=config.hflip))
+    dm.prepare_data()
+    dm.setup("fit")
+    weights = dm.class_weights(config.class_weight_power)
+    recipe = make_recipe(config, weights, pretrained="none" if resume_ckpt is not None else None)
+    trainer = build_trainer(config, run_dir, callbacks=callbacks, progress=progress, **trainer_overrides)
+    log(f"training {config.model} ({sum(p.numel() for p in recipe.parameters()):,} parameters) for "
+        f"{config.max_steps} steps on {len(dm.splits['train'])} pushes at {config.size[0]}x{config.size[1]}"
+        + (f", resuming from {resume_ckpt}" if resume_ckpt else ""))
+    trainer.fit(recipe, datamodule=dm, ckpt_path=str(resume_ckpt) if resume_ckpt else None)
+    global_step = int(trainer.global_step)
+
+    ckpt_dir = run_dir / "checkpoints"
+    best = ckpt_dir / "best.ckpt"
+    if not best.is_file():  # no validation ran (max_steps under one validation period): the last weights
+        trainer.save_checkpoint(best, weights_only=True)
+    trainer.test(recipe, datamodule=dm, ckpt_path=str(best), verbose=False)
+
+    test = dm.splits["test"]
+    order = torch.argsort(recipe.test_rows)
+    preds = recipe.test_predictions[order].numpy()  # (N, 6) in test-table order
+    truth = test.labels
+    categories = test.table["category"].to_numpy()
+    metrics = evaluate(truth, preds, categories, seed=config.seed)
+    baseline_preds = most_frequent_sequence_baseline(dm.train_labels(), len(truth))
+    baseline = evaluate(truth, baseline_preds, categories, seed=config.seed)
+
+    artifacts = _write_outputs(run_dir, config, dm, test, preds, metrics, baseline, best)
+    tracker.log_metrics({f"test/{k}": v for k, v in metrics.items()}, step=global_step)
+    tracker.log_metrics({f"baseline/{k}": v for k, v in baseline.items()}, step=global_step)
+    tracker.log_metrics({"global_step": global_step}, step=global_step)
+    for path, folder in artifacts:
+        tracker.log_artifact(path, folder)
+    wall = time.perf_counter() - t0
+    tracker.log_metrics({"wall_s": wall}, step=global_step)
+    return RunResult(run_id, run_dir, tracker.uri, config, metrics, baseline, global_step, wall,
+                     [f"{folder}/{Path(p).name}" for p, folder in artifacts])
+
+
+def _write_outputs(run_dir: Path, config, dm, test, preds, metrics, baseline, best) -> list[tuple[Path, str]]:
+    """Predictions table, metrics JSON and figures in the run folder; (path, artifact folder) pairs."""
+    import pandas as pd
+
+    from benchmark.data.build import LABEL_COLUMNS
+    from benchmark.eval.figures import Sample, pick_samples, relaxed_curves, sample_grid
+    from benchmark.inputs.datamodule import read_rgb
+
+    out = []
+    table = pd.DataFrame({"push_id": test.table["push_id"].to_numpy(), "category": test.table["category"].to_numpy()})
+    for t in range(preds.shape[1]):
+        table[f"pred_{t}"] = preds[:, t].astype(np.int8)
+    for t, col in enumerate(LABEL_COLUMNS):
+        table[col] = test.labels[:, t].astype(np.int8)
+    pred_path = run_dir / "predictions" / "test_predictions.parquet"
+    pred_path.parent.mkdir(parents=True, exist_ok=True)
+    table.to_parquet(pred_path, index=False)
+    out.append((pred_path, "predictions"))
+
+    metrics_path = run_dir / "metrics" / "test_metrics.json"
+    metrics_path.parent.mkdir(parents=True, exist_ok=True)
+    metrics_path.write_text(json.dumps({"model": metrics, "most_frequent_baseline": baseline}, indent=1))
+    out.append((metrics_path, "metrics"))
+
+    fig_dir = run_dir / "figures"
+    fig5a, fig5b = relaxed_curves({config.model: metrics, "most frequent sequence": baseline}, fig_dir)
+    rows = pick_samples(test.labels, preds, FIG6_SAMPLES, np.random.default_rng(config.seed))
+    samples = []
+    for i in rows:
+        r = test.table.iloc[int(i)]
+        samples.append(Sample(read_rgb(dm.data_dir / r.rgb_path), (r.box_x0, r.box_y0, r.box_x1, r.box_y1),
+                              (float(r.impact_u) + 0.5, float(r.impact_v) + 0.5), float(r.azimuth_deg),
+                              float(r.level), float(r.n_levels), preds[i], test.labels[i],
+                              f"{r.category} (level {r.level}) {r.push_id}"))
+    fig6 = sample_grid(samples, fig_dir / "fig6_samples.png")
+    out += [(fig5a, "figures"), (fig5b, "figures"), (fig6, "figures"), (best, "checkpoints")]
+    return out
+

@@ -1,0 +1,220 @@
+"""Training-loop speed: the Lightning loop against a bare PyTorch loop, and the data module against the model.
+
+1. Lightning vs bare loop: the same model (same init), the same optimiser and schedule, the same
+   pre-assembled batches, ``--steps`` optimiser steps each, alternated over ``--rounds`` rounds (the median
+   is reported, so a noisy shared machine hurts both alike). Target: Lightning samples/s >= 0.95 x bare.
+2. Data module vs model: samples/s of the training loader plus the on-device assembly of force images and
+   masks (``ForSceneDataModule.on_after_batch_transfer``) against the samples/s the model trains at.
+   Target: >= 3x.
+3. ``--paper-throughput`` (CUDA only): training images/s of every registered model at the paper profile's
+   input size and batch, with bf16 autocast and channels-last, on synthetic batches.
+
+    .venv/bin/python speed/bench_training.py [--data DIR] [--model resnet_depth] [--profile quick]
+        [--steps 12] [--rounds 3] [--paper-throughput]
+
+Without ``--data`` a 12-scene procedural dataset is built once into ``bench_out/forscene-bench-12``. The last
+line printed is a one-line JSON summary.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+try:
+    import benchmark  # noqa: F401  (installed with `pip install -e .`)
+except ImportError:  # run from a plain checkout
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import torch
+
+from benchmark.inputs.datamodule import ForSceneDataModule, InputConfig
+from benchmark.train.config import resolve_config
+from benchmark.train.recipe import build_trainer, make_recipe, needs_depth, set_determinism, weighted_sequence_loss
+
+LIGHTNING_TARGET = 0.95
+DATA_TARGET = 3.0
+
+
+def default_dataset() -> Path:
+    from benchmark.data.build import BuildConfig, build_dataset
+    from benchmark.scenes.sources import ProceduralSource
+
+    out = Path("bench_out") / "forscene-bench-12"
+    if not (out / "manifest.json").exists():
+        print(f"building {out} (12 procedural scenes, once)", file=sys.stderr)
+        build_dataset(ProceduralSource(scenes=12), out, BuildConfig(seed=0), workers=2, progress=False)
+    return out
+
+
+class _Batches(torch.utils.data.Dataset):
+    """Pre-assembled model batches, served one per index (the loader adds nothing)."""
+
+    def __init__(self, batches):
+        self.batches = batches
+
+    def __len__(self):
+        return len(self.batches)
+
+    def __getitem__(self, i):
+        return self.batches[i]
+
+
+def bare_loop(recipe, batches) -> float:
+    """Seconds for one optimiser step per batch in plain PyTorch (the recipe's loss, optimiser, schedule)."""
+    opt = recipe.configure_optimizers()
+    optimizer, sched = opt["optimizer"], opt["lr_scheduler"]["scheduler"]
+    recipe.train()
+    t0 = time.perf_counter()
+    for batch in batches:
+        loss = weighted_sequence_loss(recipe(batch), batch["labels"], recipe.class_weights)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        sched.step()
+    return time.perf_counter() - t0
+
+
+def lightning_loop(recipe, config, batches) -> float:
+    """Seconds for the same steps through ``Trainer.fit`` (timed from the first to past the last batch)."""
+    import pytorch_lightning as pl
+
+    marks = {}
+
+    class Clock(pl.Callback):
+        def on_train_batch_start(self, trainer, module, batch, i):
+            marks.setdefault("start", time.perf_counter())
+
+        def on_train_end(self, trainer, module):
+            marks["end"] = time.perf_counter()
+
+    loader = torch.utils.data.DataLoader(_Batches(batches), batch_size=None, shuffle=False)
+    trainer = build_trainer(config, None, callbacks=[Clock()], progress=False, max_steps=len(batches),
+                            limit_val_batches=0, check_val_every_n_epoch=None, val_check_interval=None)
+    trainer.fit(recipe, train_dataloaders=loader)
+    return marks["end"] - marks["start"]  # from the first step's start to the end of fitting: all steps
+
+
+def data_throughput(dm, n_batches: int) -> float:
+    """Samples/s of the training loader plus the per-batch assembly of the model inputs."""
+    n, t0 = 0, time.perf_counter()
+    while n < n_batches * dm.config.batch_size:
+        for raw in dm.train_dataloader():
+            dm.on_after_batch_transfer(raw, 0)
+            n += len(raw["labels"])
+            if n >= n_batches * dm.config.batch_size:
+                break
+    return n / (time.perf_counter() - t0)
+
+
+def paper_throughput(steps: int = 10) -> list[dict]:
+    """Training images/s of every model at the paper profile's settings, bf16 autocast + channels-last (CUDA)."""
+    import numpy as np
+
+    from benchmark.registry import example_batch, list_models
+
+    rows = []
+    for name in list_models():
+        config = resolve_config(name, "paper", {"pretrained": "none"}, ["channels_last=true"])
+        recipe = make_recipe(config, np.ones((6, 18), dtype=np.float32)).cuda()
+        opt = recipe.configure_optimizers()["optimizer"]
+        batch = example_batch(name, generator=torch.Generator().manual_seed(0), batch_size=config.batch_size,
+                              size=config.size)
+        batch = {k: v.cuda().contiguous(memory_format=torch.channels_last) for k, v in batch.items()}
+        labels = torch.randint(0, 18, (config.batch_size, 6), device="cuda")
+        for i in range(steps + 3):
+            if i == 3:
+                torch.cuda.synchronize()
+                t0 = time.perf_counter()
+            with torch.autocast("cuda", dtype=torch.bfloat16):
+                loss = weighted_sequence_loss(recipe(batch), labels, recipe.class_weights)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+        torch.cuda.synchronize()
+        rows.append({"model": name, "batch": config.batch_size, "size": config.size[0],
+                     "images_per_s": round(steps * config.batch_size / (time.perf_counter() - t0), 1),
+                     "gpu": torch.cuda.get_device_name(0)})
+    return rows
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--data", default=None)
+    ap.add_argument("--model", default="resnet_depth")
+    ap.add_argument("--profile", default="quick")
+    ap.add_argument("--steps", type=int, default=12, help="optimiser steps per loop per round")
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--paper-throughput", action="store_true")
+    args = ap.parse_args(argv)
+
+    import logging
+    import warnings
+
+    logging.getLogger("pytorch_lightning").setLevel(logging.ERROR)
+    warnings.filterwarnings("ignore")
+    data = Path(args.data) if args.data else default_dataset()
+    config = resolve_config(args.model, args.profile, {"threads": args.threads})
+    depth = needs_depth(config.model)
+    set_determinism(0, config.threads)
+    dm = ForSceneDataModule(data, InputConfig(size=config.size, depth=depth, batch_size=config.batch_size,
+                                              seed=0, force_sigma_min_px=config.force_sigma_min_px))
+    dm.prepare_data()
+    dm.setup("fit")
+    weights = dm.class_weights(config.class_weight_power)
+
+    batches = []
+    while len(batches) < args.steps + 1:
+        for raw in dm.train_dataloader():
+            batches.append(dm.on_after_batch_transfer(raw, 0))
+            if len(batches) == args.steps + 1:
+                break
+    warm = batches[:1]
+    batches = batches[1:]
+
+    bare_s, light_s = [], []
+    for _ in range(args.rounds):
+        set_determinism(0, config.threads)
+        recipe = make_recipe(config, weights)
+        bare_loop(recipe, warm)  # first-call allocations outside the clock
+        bare_s.append(bare_loop(recipe, batches))
+        set_determinism(0, config.threads)
+        recipe = make_recipe(config, weights)
+        bare_loop(recipe, warm)
+        light_s.append(lightning_loop(recipe, config, batches))
+    samples = sum(len(b["labels"]) for b in batches)
+    bare = samples / statistics.median(bare_s)
+    light = samples / statistics.median(light_s)
+    data_rate = data_throughput(dm, n_batches=max(20, args.steps))
+
+    summary = {
+        "model": config.model, "profile": config.profile, "input_size": config.size[0], "batch": config.batch_size,
+        "torch_threads": torch.get_num_threads(), "steps": args.steps, "rounds": args.rounds,
+        "bare_samples_per_s": round(bare, 2), "lightning_samples_per_s": round(light, 2),
+        "lightning_over_bare": round(light / bare, 3), "data_samples_per_s": round(data_rate, 1),
+        "data_over_model": round(data_rate / light, 1),
+        "lightning_ok": light / bare >= LIGHTNING_TARGET, "data_ok": data_rate / light >= DATA_TARGET,
+    }
+    if args.paper_throughput:
+        summary["paper_throughput"] = paper_throughput() if torch.cuda.is_available() else "no CUDA device"
+
+    print(f"{'measure':<34}{'value':>14}   target")
+    print(f"{'bare PyTorch loop, samples/s':<34}{bare:>14.2f}")
+    print(f"{'Lightning loop, samples/s':<34}{light:>14.2f}")
+    print(f"{'Lightning / bare':<34}{light / bare:>14.3f}   >= {LIGHTNING_TARGET}")
+    print(f"{'data module, samples/s':<34}{data_rate:>14.1f}")
+    print(f"{'data module / model':<34}{data_rate / light:>14.1f}   >= {DATA_TARGET}")
+    if isinstance(summary.get("paper_throughput"), list):
+        for row in summary["paper_throughput"]:
+            print(f"paper profile {row['model']:<14} {row['images_per_s']:>10.1f} images/s ({row['gpu']})")
+    print(json.dumps(summary))
+    return 0 if summary["lightning_ok"] and summary["data_ok"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
