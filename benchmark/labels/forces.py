@@ -1,6 +1,7 @@
 """Sampling forces: impact pixels, the impact point on the object's box, the push direction and magnitudes.
 
-The impact point is where the camera ray through the impact pixel first hits the object's box, so the same
+The impact point is where the camera ray through the impact pixel first hits the object's box
+(:func:`benchmark.scenes.geometry.ray_box`), so the same
 code serves rendered and real images. The push is horizontal (f_z = 0, as the paper) and goes into the hit
 face: for a side face its azimuth is within ``ForceConfig.max_angle_deg`` of the face's inward normal; for the
 top face (a horizontal shove on top) any azimuth. The same direction is applied at ``levels`` magnitudes
@@ -14,6 +15,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from benchmark.scenes.geometry import ray_box
 from benchmark.scenes.model import Box, Camera
 
 
@@ -29,33 +31,6 @@ class ForceConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
-
-
-@dataclass
-class RayHit:
-    point: np.ndarray  # (3,) world, metres
-    normal: np.ndarray  # (3,) outward normal of the hit face, world
-    distance: float  # metres along the ray
-
-
-def ray_box(origin: np.ndarray, direction: np.ndarray, box: Box) -> RayHit | None:
-    """First intersection of a ray with an upright oriented box (slab method), or None if it misses."""
-    R = box.rotation()
-    o = (np.asarray(origin, float) - box.center) @ R  # into the box frame
-    d = np.asarray(direction, float) @ R
-    h = box.half_extents
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t1 = (-h - o) / d
-        t2 = (h - o) / d
-    t_near = np.where(np.isnan(t1), -np.inf, np.minimum(t1, t2))
-    t_far = np.where(np.isnan(t2), np.inf, np.maximum(t1, t2))
-    axis = int(np.argmax(t_near))
-    enter, leave = t_near[axis], float(np.min(t_far))
-    if enter > leave or leave < 0 or enter < 0:  # a miss, or the camera is inside the box
-        return None
-    normal_local = np.zeros(3)
-    normal_local[axis] = -np.sign(d[axis])
-    return RayHit(np.asarray(origin) + enter * np.asarray(direction), R @ normal_local, float(enter))
 
 
 def push_azimuth(normal: np.ndarray, rng: np.random.Generator, max_angle_deg: float) -> float:

@@ -44,6 +44,7 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmark.files.atomic import write_json
 from benchmark.scenes.categories import is_static
 from benchmark.errors import SceneError
 
@@ -223,7 +224,7 @@ class Scene:
 
     def save(self, path: str | os.PathLike) -> None:
         """Write the scene JSON atomically (temporary name, then rename)."""
-        write_json_atomic(path, self.to_dict())
+        write_json(path, self.to_dict())
 
 
 def load_scene(path: str | os.PathLike) -> Scene:
@@ -238,13 +239,6 @@ def load_scene(path: str | os.PathLike) -> Scene:
     except json.JSONDecodeError as e:
         raise SceneError(f"{path}: invalid JSON at line {e.lineno} column {e.colno}: {e.msg}") from None
     return Scene.from_dict(d, where=str(path))
-
-
-def write_json_atomic(path: str | os.PathLike, obj) -> None:
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(json.dumps(obj, indent=1, sort_keys=False) + "\n")
-    os.replace(tmp, path)
 
 
 def _list(a) -> list:

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from benchmark.scenes.categories import PUSHED_CATEGORIES
+from benchmark.scenes.geometry import separating_axis
 from benchmark.scenes.model import Box, Camera, Layout, Scene, SceneObject, rotation_from_angles
 
 
@@ -212,17 +213,9 @@ class _Rect:
 
 
 def _separation(a: _Rect, b: _Rect) -> float:
-    """Largest separating-axis gap between two footprints (< 0: they overlap by that much). A lower bound on
-    the true distance, exact for the overlap test."""
-    dx, dy = b.cx - a.cx, b.cy - a.cy
-    best = -math.inf
-    for ux, uy in ((a.c, a.s), (-a.s, a.c), (b.c, b.s), (-b.s, b.c)):
-        ra = a.hx * abs(ux * a.c + uy * a.s) + a.hy * abs(-ux * a.s + uy * a.c)
-        rb = b.hx * abs(ux * b.c + uy * b.s) + b.hy * abs(-ux * b.s + uy * b.c)
-        gap = abs(dx * ux + dy * uy) - ra - rb
-        if gap > best:
-            best = gap
-    return best
+    """Largest separating-axis gap between two footprints (< 0: they overlap by that much); see
+    :func:`benchmark.scenes.geometry.separating_axis`."""
+    return separating_axis(a, b)[0]
 
 
 def _conflicts(a: _Rect, b: _Rect, clearance: float = 0.0, tol: float = 1e-6) -> bool:

@@ -13,13 +13,19 @@ Policy for annotated boxes that overlap or float (both occur in SUN RGB-D):
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
 
 from benchmark.labels.directions import SAMPLE_TICKS
+from benchmark.scenes.geometry import WALL_THICKNESS, wall_slabs, yaw_quaternion
 from benchmark.scenes.model import Scene
+
+# How the simulator's wall slabs close corners (benchmark.scenes.geometry.wall_slabs): "all" lengthens every
+# slab at both ends, which leaves an invisible post at an L's reflex corner that the renderer ("convex") does
+# not draw. Kept until a rebuild is accepted: switching to "convex" changes the physics (and checksum) of
+# procedural L rooms.
+WALL_CORNERS = "all"
 
 
 @dataclass(frozen=True)
@@ -42,7 +48,7 @@ class PhysicsConfig:
     settle_ticks: int = 30  # ticks of settling before any push (0.5 s)
     settle_tolerance: float = 0.02  # metres; an object that moves more while settling is unstable, not pushed
     overlap_tolerance: float = 0.01  # metres of interpenetration above which a pair never collides
-    wall_thickness: float = 0.10  # metres; walls are boxes this thick behind the layout segment
+    wall_thickness: float = WALL_THICKNESS  # metres; walls: benchmark.scenes.geometry.wall_slabs
     floor_size: float = 50.0  # metres; the floor is a static slab this wide
 
     def to_dict(self) -> dict:
@@ -72,10 +78,6 @@ class Trajectory:
             elif not self.rested:  # cut off by the tick cap before this sample: keep the last velocity
                 out[i] = self.linear_velocity[-1]
         return out
-
-
-def yaw_quaternion(yaw: float) -> tuple[float, float, float, float]:
-    return (0.0, 0.0, math.sin(yaw / 2.0), math.cos(yaw / 2.0))
 
 
 class Simulator:
@@ -115,21 +117,8 @@ class Simulator:
         self.floor = self._box([0.0, 0.0, floor_z - 0.5], [c.floor_size, c.floor_size, 0.5], 0.0, mass=0.0)
         self.walls = []
         if layout is not None:
-            height = layout.ceiling_z - layout.floor_z
-            # The room's inside: the floor polygon's centroid, else the camera's side of every wall.
-            inside = layout.floor.mean(axis=0) if layout.floor is not None else self.scene.camera.position[:2]
-            for seg in layout.walls:
-                a, b = np.asarray(seg, float)
-                length = float(np.linalg.norm(b - a))
-                direction = (b - a) / length
-                normal = np.array([-direction[1], direction[0]])  # left of a->b
-                mid = (a + b) / 2.0
-                if np.dot(inside - mid, normal) < 0:
-                    normal = -normal  # make the normal point into the room
-                centre = mid - normal * c.wall_thickness / 2.0  # the wall's inner face lies on the segment
-                yaw = math.atan2(direction[1], direction[0])
-                half = [length / 2.0 + c.wall_thickness, c.wall_thickness / 2.0, height / 2.0]
-                self.walls.append(self._box([*centre, floor_z + height / 2.0], half, yaw, mass=0.0))
+            for slab in wall_slabs(layout, self.scene.camera.position[:2], c.wall_thickness, WALL_CORNERS):
+                self.walls.append(self._box(slab.center, slab.half_extents, slab.yaw, mass=0.0))
         for obj in self.scene.objects:
             mass = 0.0 if obj.immovable else c.mass
             self.body_of[obj.id] = self._box(obj.box.center, obj.box.half_extents, obj.box.yaw, mass=mass)

@@ -1,6 +1,8 @@
 """Render a scene with pybullet's TinyRenderer (CPU, DIRECT mode): RGB, metric depth and an instance mask.
 
-The only place besides the physics adapter that speaks pybullet. A :class:`Renderer` owns its own pybullet
+The only place besides the physics adapter that speaks pybullet. Walls are the slabs of
+:func:`benchmark.scenes.geometry.wall_slabs` (convex corners closed), as the simulator builds them except at an
+L's reflex corner (see ``benchmark.sim.physics.WALL_CORNERS``). A :class:`Renderer` owns its own pybullet
 client, so several renderers (and simulators) live in one process. Its procedural textures are made once,
 when it starts; each :meth:`Renderer.render` call then loads the scene's boxes (as the links of one static
 multi-body: far fewer pybullet calls than one body per box), takes one picture and removes them again, so a
@@ -32,6 +34,7 @@ depth pass from the light). Our own work per picture (creating the body, convert
 
 from __future__ import annotations
 
+import colorsys
 import math
 import os
 import shutil
@@ -41,6 +44,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from benchmark.scenes.geometry import WALL_THICKNESS, wall_slabs, yaw_quaternion
 from benchmark.scenes.model import Camera, Scene
 
 
@@ -57,7 +61,7 @@ class RenderConfig:
     diffuse: tuple[float, float] = (0.25, 0.5)  # diffuse coefficient range
     specular: tuple[float, float] = (0.0, 0.1)  # specular coefficient range
     light_tint: float = 0.15  # each light colour channel is 1 - U(0, light_tint)
-    wall_thickness: float = 0.1  # walls are boxes this thick, outside the floor polygon, metres
+    wall_thickness: float = WALL_THICKNESS  # metres; walls: benchmark.scenes.geometry.wall_slabs (corners="convex")
     ceiling: bool = True  # close the room with a ceiling at layout.ceiling_z (not with shadows: it would shade all)
     open_floor_half_size: float = 15.0  # a scene without a layout stands on a square floor this big, metres
     reset_every: int = 100  # pictures between resets of the pybullet world: removed bodies leave their visual
@@ -144,10 +148,7 @@ WALL_TEXTURES = ("plaster", "wallpaper")
 
 
 def _hsv_to_rgb(h: float, s: float, v: float) -> list[float]:
-    i = int(h * 6.0) % 6
-    f = h * 6.0 - math.floor(h * 6.0)
-    p, q, t = v * (1 - s), v * (1 - f * s), v * (1 - (1 - f) * s)
-    return list([(v, t, p), (q, v, p), (p, v, t), (p, q, v), (t, p, v), (v, p, q)][i])
+    return list(colorsys.hsv_to_rgb(h, s, v))
 
 
 class Renderer:
@@ -163,9 +164,11 @@ class Renderer:
         self._texture_ids: dict[str, int] = {}
         import cv2
 
+        from benchmark.files.images import write_png
+
         self._cv2 = cv2
         for name, img in _textures(config.texture_size).items():
-            cv2.imwrite(os.path.join(self._tmpdir, f"{name}.png"), img)
+            write_png(os.path.join(self._tmpdir, f"{name}.png"), img)
         self._load_textures()
         self._loads = 0  # scenes loaded since the last reset
         self._closed = False
@@ -238,8 +241,8 @@ class Renderer:
         shadow = int(rng.random() < cfg.shadow_prob)
         center, half, yaw = _floor_box(scene, cfg)
         if lay is not None:
-            for c, h, y in _wall_boxes(scene, cfg.wall_thickness):
-                boxes.append((c, h, y, wall_rgba, wall_tex, 0))
+            for slab in wall_slabs(lay, scene.camera.position[:2], cfg.wall_thickness, corners="convex"):
+                boxes.append((slab.center, slab.half_extents, slab.yaw, wall_rgba, wall_tex, 0))
         boxes.append((center + [floor_z - 0.05], half + [0.05], yaw, floor_rgba, floor_tex, 0))
         if lay is not None and cfg.ceiling and not shadow:  # a ceiling would shadow the whole room
             boxes.append((center + [lay.ceiling_z + 0.05], half + [0.05], yaw, ceil_rgba, None, 0))
@@ -273,7 +276,7 @@ class Renderer:
             baseMass=0, baseCollisionShapeIndex=-1, baseVisualShapeIndex=-1,
             linkMasses=[0.0] * n, linkCollisionShapeIndices=[-1] * n, linkVisualShapeIndices=shapes,
             linkPositions=[[float(v) for v in c] for c, _, _, _, _, _ in boxes],
-            linkOrientations=[[0.0, 0.0, math.sin(y / 2), math.cos(y / 2)] for _, _, y, _, _, _ in boxes],
+            linkOrientations=[list(yaw_quaternion(y)) for _, _, y, _, _, _ in boxes],
             linkInertialFramePositions=[[0.0, 0.0, 0.0]] * n, linkInertialFrameOrientations=[[0.0, 0.0, 0.0, 1.0]] * n,
             linkParentIndices=[0] * n, linkJointTypes=[p.JOINT_FIXED] * n, linkJointAxis=[[0.0, 0.0, 1.0]] * n,
             physicsClientId=cid)
@@ -370,47 +373,3 @@ def _floor_box(scene: Scene, cfg: RenderConfig) -> tuple[list[float], list[float
     mid = (lo + hi) / 2
     center = [c * mid[0] - s * mid[1], s * mid[0] + c * mid[1]]
     return [float(v) for v in center], [float(v) for v in (hi - lo) / 2], yaw
-
-
-def _point_in_polygon(x: float, y: float, poly: np.ndarray) -> bool:
-    inside = False
-    n = len(poly)
-    for i in range(n):
-        x0, y0 = poly[i]
-        x1, y1 = poly[(i + 1) % n]
-        if (y0 > y) != (y1 > y) and x < x0 + (y - y0) * (x1 - x0) / (y1 - y0):
-            inside = not inside
-    return inside
-
-
-def _wall_boxes(scene: Scene, thickness: float) -> list[tuple[list[float], list[float], float]]:
-    """(centre, half extents, yaw) of each wall: a slab on the outer side of its segment, floor to ceiling,
-    lengthened by the thickness at convex corners to close them (not at an L's inner corner, where it would
-    poke into the room)."""
-    lay = scene.layout
-    out = []
-    height = lay.ceiling_z - lay.floor_z
-    poly = np.asarray(lay.floor, float) if lay.floor is not None else None
-    for seg in lay.walls:
-        a, b = np.asarray(seg[0], float), np.asarray(seg[1], float)
-        d = b - a
-        L = float(np.hypot(*d))
-        d = d / L
-        n = np.array([-d[1], d[0]])  # one side; flip it to point out of the room
-        mid = (a + b) / 2
-        if poly is not None:
-            outward = not _point_in_polygon(*(mid + 0.01 * n), poly)
-        else:
-            cam = np.asarray(scene.camera.position[:2], float)
-            outward = float(np.dot(mid - cam, n)) > 0.0  # no floor polygon: walls face the camera
-        if not outward:
-            n = -n
-        ext = []  # lengthening past a, past b
-        for end, away in ((a, -d), (b, d)):
-            probe = end + 0.5 * thickness * (away + n)  # just past the end, on the outer side
-            ext.append(thickness if poly is None or not _point_in_polygon(*probe, poly) else 0.0)
-        lo, hi = -L / 2 - ext[0], L / 2 + ext[1]
-        c = mid + d * ((lo + hi) / 2) + n * (thickness / 2)
-        out.append(([float(c[0]), float(c[1]), lay.floor_z + height / 2], [(hi - lo) / 2, thickness / 2, height / 2],
-                    math.atan2(d[1], d[0])))
-    return out
