@@ -13,7 +13,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from benchmark.data.build import FORMAT_VERSION, LABEL_COLUMNS, PUSH_COLUMNS, BuildConfig, build_dataset, load_manifest, load_pushes
+from benchmark.data.build import BuildConfig, build_dataset
+from benchmark.files.atomic import TMP_MARK
+from benchmark.data.format import FORMAT_VERSION, LABEL_COLUMNS, PUSH_COLUMNS, load_manifest, load_pushes
 from benchmark.errors import DatasetError
 from benchmark.labels.directions import DIRECTIONS, STOP, label_sequence
 from benchmark.scenes.sources import SPLIT_COUNTS, ProceduralSource, hash_split
@@ -112,7 +114,8 @@ def test_split_is_a_pure_function_in_the_paper_proportions():
 def test_resume_after_a_kill_equals_an_uninterrupted_build(built, tmp_path):
     out, manifest = built
     target = tmp_path / "killed"
-    code = ("import sys; from benchmark.data.build import *; from benchmark.scenes.sources import ProceduralSource;"
+    code = ("import sys; from benchmark.data.build import BuildConfig, build_dataset; "
+            "from benchmark.scenes.sources import ProceduralSource;"
             f"build_dataset(ProceduralSource(scenes={SCENES}), sys.argv[1], BuildConfig(seed=0), progress=False)")
     proc = subprocess.Popen([sys.executable, "-c", code, str(target)], cwd=Path(__file__).parents[1])
     deadline = time.time() + 120
@@ -124,7 +127,7 @@ def test_resume_after_a_kill_equals_an_uninterrupted_build(built, tmp_path):
     resumed = _build(target)
     assert resumed["checksum"] == manifest["checksum"]
     assert _files(target) == _files(out)
-    assert not list((target / "scenes").glob(".tmp-*"))
+    assert not list((target / "scenes").glob(f"*{TMP_MARK}*"))
 
 
 def test_a_crash_mid_shard_leaves_nothing_that_reads_as_valid(built, tmp_path, monkeypatch):
@@ -132,20 +135,20 @@ def test_a_crash_mid_shard_leaves_nothing_that_reads_as_valid(built, tmp_path, m
 
     out, manifest = built
     target = tmp_path / "crash"
-    real = ds.write_json_atomic
+    real = ds.write_json
     calls = {"n": 0}
 
-    def failing(path, obj):  # fail while writing the second shard's metadata (its last file)
+    def failing(path, obj, **kw):  # fail while writing the second shard's metadata (its last file)
         if Path(path).name == "metadata.json":
             calls["n"] += 1
             if calls["n"] == 2:
                 raise OSError("disk full")
-        return real(path, obj)
+        return real(path, obj, **kw)
 
-    monkeypatch.setattr(ds, "write_json_atomic", failing)
+    monkeypatch.setattr(ds, "write_json", failing)
     with pytest.raises(OSError):
         _build(target)
-    monkeypatch.setattr(ds, "write_json_atomic", real)
+    monkeypatch.setattr(ds, "write_json", real)
     complete = [p.name for p in (target / "scenes").iterdir() if not p.name.startswith(".")]
     assert complete == ["proc-000000"]
     with pytest.raises(DatasetError, match="manifest.json"):

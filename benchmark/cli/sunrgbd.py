@@ -42,7 +42,7 @@ def _scenes_from_dataset(folder: Path):
     import cv2
     import numpy as np
 
-    from benchmark.data.build import load_manifest, read_shard_metadata
+    from benchmark.data.format import load_manifest, read_shard_metadata
     from benchmark.scenes.model import load_scene
     from benchmark.errors import SunRgbdError
 

@@ -1,21 +1,8 @@
-"""The dataset on disk: one worker simulates one scene into one shard; the builder fans out and gathers.
+"""The dataset builder: one worker simulates one scene into one shard; the builder fans out and gathers.
 
-Layout of a dataset folder::
-
-    manifest.json              format version, source, every generator parameter, seed, package versions,
-                               counts, label convention (the 17 direction vectors), content checksum
-    pushes.parquet             one row per push (see PUSH_COLUMNS)
-    scenes/<scene_id>/
-        scene.json             the scene JSON (benchmark.scenes.model)
-        rgb.png | rgb.jpg      the image the models see
-        depth.png              uint16 millimetres, 0 = invalid
-        instances.png          uint16 object id per pixel, 0 = none
-        pushes.parquet         this scene's rows of the table
-        trajectories.npz       every push's whole trajectory (per tick position, orientation, velocities)
-        metadata.json          written last: seed, build-parameter digest, file checksums, counts
-
-A shard is written into a temporary folder and renamed into place, so a shard folder either is complete or
-does not exist; a killed build re-run skips complete shards and gives exactly the uninterrupted result.
+The folder layout and the readers are in :mod:`benchmark.data.format`. A shard is written into a temporary
+folder and renamed into place (``benchmark.files.atomic.atomic_folder``), so a shard folder either is complete
+or does not exist; a killed build re-run skips complete shards and gives exactly the uninterrupted result.
 """
 
 from __future__ import annotations
@@ -23,7 +10,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import shutil
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -31,31 +17,15 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmark import __version__
+from benchmark.data.format import (FORMAT_VERSION, LABEL_COLUMNS, PUSH_COLUMNS, dataset_checksum, package_versions,
+                                   read_shard_metadata, sha256_file, typed_table)
+from benchmark.errors import DatasetError
+from benchmark.files.atomic import atomic_folder, atomic_path, clean_stale_temporaries, write_bytes, write_json
+from benchmark.files.images import write_png
 from benchmark.labels.directions import DEFAULT_STOP_SPEED, DIRECTIONS, NUM_CLASSES, SAMPLE_TICKS, SEQUENCE_LENGTH, STOP
 from benchmark.labels.forces import ForceConfig
-from benchmark.sim.physics import PhysicsConfig
-from benchmark.scenes.model import write_json_atomic
 from benchmark.scenes.sources import SceneImages, SceneSource, stable_hash
-from benchmark.errors import DatasetError
-
-FORMAT_VERSION = "forscene-dataset/1"
-LABEL_COLUMNS = [f"label_{t}" for t in range(SEQUENCE_LENGTH)]
-PUSH_COLUMNS = [
-    "push_id",  # "<scene_id>/<object_id>/<point_index>/<level>", unique, stable across rebuilds
-    "scene_id", "object_id", "category", "split",
-    "image_width", "image_height",  # source image size in pixels
-    "box_x0", "box_y0", "box_x1", "box_y1",  # the object's 2D box, pixels
-    "impact_u", "impact_v",  # the impact pixel: integer column and row at source resolution (centre = +0.5)
-    "impact_x", "impact_y", "impact_z",  # the impact point on the box, world metres
-    "force_x", "force_y", "force_z",  # the impulse, N s (force_z = 0)
-    "azimuth_deg", "level", "n_levels", "point_index",
-    *LABEL_COLUMNS,  # 6 labels, 0-16 directions, 17 stop, padded with stop
-    "seq_len",  # the paper's length: labels up to and including the first stop (no motion = 1)
-    "ticks", "rested",  # simulated ticks; whether the object came to rest before the tick cap
-    "velocities",  # 18 floats: the 6 sampled centre-of-mass velocities (x, y, z), m/s
-    "rgb_path", "depth_path",  # relative to the dataset folder
-]
+from benchmark.sim.physics import PhysicsConfig
 
 
 @dataclass(frozen=True)
@@ -92,26 +62,6 @@ def build_digest(source: SceneSource, config: BuildConfig) -> str:
 def scene_rng(seed: int, scene_id: str) -> np.random.Generator:
     """The one random stream of a scene: a pure function of the dataset seed and the scene id."""
     return np.random.default_rng(np.random.SeedSequence([seed, stable_hash(scene_id)]))
-
-
-def package_versions() -> dict[str, str]:
-    from importlib.metadata import PackageNotFoundError, version
-
-    out = {"python": sys.version.split()[0], "forscene-bench": __version__}
-    for name in ("numpy", "pybullet", "opencv-python-headless", "pandas", "pyarrow", "torch", "torchvision"):
-        try:
-            out[name] = version(name)
-        except PackageNotFoundError:
-            pass
-    return out
-
-
-def sha256_file(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 # ---- one worker: one scene -> one shard ------------------------------------------------------------------
@@ -193,15 +143,6 @@ def simulate_scene(images: SceneImages, rng: np.random.Generator, config: BuildC
     return rows, trajectories, counts
 
 
-def write_png(path: Path, image: np.ndarray) -> None:
-    import cv2
-
-    if image.ndim == 3:
-        image = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
-    if not cv2.imwrite(str(path), image):
-        raise OSError(f"{path}: could not write image")
-
-
 def build_shard(source: SceneSource, scene_id: str, config: BuildConfig, out: Path, digest: str,
                 timings: dict | None = None) -> dict:
     """Make one scene's shard under ``out/scenes/<scene_id>`` atomically; returns its metadata.
@@ -220,61 +161,39 @@ def build_shard(source: SceneSource, scene_id: str, config: BuildConfig, out: Pa
     t2 = time.perf_counter()
 
     final = out / "scenes" / scene_id
-    tmp = out / "scenes" / f".tmp-{scene_id}-{os.getpid()}"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir(parents=True)
-    rgb_name = "rgb" + images.rgb_suffix
-    if images.rgb_bytes is not None:
-        (tmp / rgb_name).write_bytes(images.rgb_bytes)
-    else:
-        write_png(tmp / rgb_name, images.rgb)
-    depth_mm = np.clip(np.round(np.nan_to_num(images.depth) * 1000.0), 0, 65535).astype(np.uint16)
-    write_png(tmp / "depth.png", depth_mm)
-    write_png(tmp / "instances.png", images.instances.astype(np.uint16))
     scene = images.scene
+    rgb_name = "rgb" + images.rgb_suffix
     scene.rgb, scene.depth = rgb_name, "depth.png"
-    scene.save(tmp / "scene.json")
     for r in rows:
         r["rgb_path"] = f"scenes/{scene_id}/{rgb_name}"
         r["depth_path"] = f"scenes/{scene_id}/depth.png"
-    table = pd.DataFrame(rows, columns=PUSH_COLUMNS)
-    table = _typed(table)
-    table.to_parquet(tmp / "pushes.parquet", index=False)
-    np.savez_compressed(tmp / "trajectories.npz", **trajectories)
-    files = {p.name: sha256_file(p) for p in sorted(tmp.iterdir())}
-    meta = {"scene_id": scene_id, "split": split, "seed": config.seed, "build_digest": digest,
-            "format": FORMAT_VERSION, "counts": counts, "files": files}
-    write_json_atomic(tmp / "metadata.json", meta)
-    if final.exists():  # a concurrent or earlier identical shard: keep the one in place
-        shutil.rmtree(tmp)
-    else:
-        os.replace(tmp, final)
+    try:
+        with atomic_folder(final) as tmp:
+            if images.rgb_bytes is not None:
+                write_bytes(tmp / rgb_name, images.rgb_bytes)
+            else:
+                write_png(tmp / rgb_name, images.rgb)
+            depth_mm = np.clip(np.round(np.nan_to_num(images.depth) * 1000.0), 0, 65535).astype(np.uint16)
+            write_png(tmp / "depth.png", depth_mm)
+            write_png(tmp / "instances.png", images.instances.astype(np.uint16))
+            scene.save(tmp / "scene.json")
+            table = typed_table(pd.DataFrame(rows, columns=PUSH_COLUMNS))
+            table.to_parquet(tmp / "pushes.parquet", index=False)
+            np.savez_compressed(tmp / "trajectories.npz", **trajectories)
+            files = {p.name: sha256_file(p) for p in sorted(tmp.iterdir())}
+            meta = {"scene_id": scene_id, "split": split, "seed": config.seed, "build_digest": digest,
+                    "format": FORMAT_VERSION, "counts": counts, "files": files}
+            write_json(tmp / "metadata.json", meta)
+    except FileExistsError:  # a concurrent or earlier identical shard: keep the one in place
+        meta = read_shard_metadata(final)
+        if meta is None or meta.get("build_digest") != digest:
+            raise DatasetError(f"{final}: an incomplete shard or one of another build is in the way; "
+                               "choose another --out") from None
     if timings is not None:
         for key, seconds in (("load_s", t1 - t0), ("simulate_s", t2 - t1), ("write_s", time.perf_counter() - t2)):
             timings[key] = timings.get(key, 0.0) + seconds
         timings["scenes"] = timings.get("scenes", 0) + 1
     return meta
-
-
-def _typed(table):
-    """Fixed column dtypes, so an empty shard and a full one concatenate to the same schema."""
-    ints = ["impact_u", "impact_v", "object_id", "image_width", "image_height", "level", "n_levels", "point_index", "seq_len", "ticks"]
-    floats = ["box_x0", "box_y0", "box_x1", "box_y1", "impact_x", "impact_y", "impact_z",
-              "force_x", "force_y", "force_z", "azimuth_deg"]
-    table = table.astype({**{c: "int32" for c in ints}, **{c: "int8" for c in LABEL_COLUMNS},
-                          **{c: "float64" for c in floats}, "rested": "bool"})
-    for c in ("push_id", "scene_id", "category", "split", "rgb_path", "depth_path"):
-        table[c] = table[c].astype(object)
-    return table
-
-
-def read_shard_metadata(shard: Path) -> dict | None:
-    """A shard's metadata, or None when the shard is incomplete or unreadable."""
-    try:
-        return json.loads((shard / "metadata.json").read_text())
-    except (OSError, json.JSONDecodeError):
-        return None
 
 
 # ---- the builder: fan out, resume, gather ------------------------------------------------------------------
@@ -288,6 +207,36 @@ def _init_worker(source, config, out, digest):
 def _run_one(scene_id: str) -> dict:
     w = _WORKER
     return build_shard(w["source"], scene_id, w["config"], w["out"], w["digest"])
+
+
+class _LineProgress:
+    """Progress for a log (stderr not a terminal): one line each time another ``step`` percent is done."""
+
+    def __init__(self, total: int, initial: int, desc: str, step: float = 5.0):
+        self.total, self.n, self.desc, self.step = total, initial, desc, step
+        self.t0 = time.perf_counter()
+        self.next = (int(100.0 * initial / total / step) + 1) * step if total else 100.0
+
+    def update(self, n: int = 1) -> None:
+        self.n += n
+        percent = 100.0 * self.n / self.total if self.total else 100.0
+        if percent >= self.next or self.n == self.total:
+            print(f"{self.desc}: {self.n}/{self.total} ({percent:.0f}%) after {time.perf_counter() - self.t0:.0f} s",
+                  file=sys.stderr, flush=True)
+            while self.next <= percent:
+                self.next += self.step
+
+    def close(self) -> None:
+        pass
+
+
+def progress_bar(total: int, initial: int, desc: str, enabled: bool = True):
+    """A tqdm bar on a terminal; on a log (stderr redirected) a line every 5 percent; nothing if disabled."""
+    if enabled and not sys.stderr.isatty():
+        return _LineProgress(total, initial, desc)
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=initial, desc=desc, unit="scene", disable=not enabled, file=sys.stderr)
 
 
 def check_output_folder(out: Path, digest: str) -> None:
@@ -318,8 +267,7 @@ def build_dataset(source: SceneSource, out: str | os.PathLike, config: BuildConf
     check_output_folder(out, digest)
     scenes_dir = out / "scenes"
     scenes_dir.mkdir(parents=True, exist_ok=True)
-    for stale in scenes_dir.glob(".tmp-*"):  # left by a killed build: never read as valid
-        shutil.rmtree(stale, ignore_errors=True)
+    clean_stale_temporaries(scenes_dir)  # left by a killed build: never read as valid
 
     ids = source.scene_ids()
     done: dict[str, dict] = {}
@@ -333,9 +281,7 @@ def build_dataset(source: SceneSource, out: str | os.PathLike, config: BuildConf
         else:
             todo.append(sid)
 
-    from tqdm import tqdm
-
-    bar = tqdm(total=len(ids), initial=len(done), desc="scenes", unit="scene", disable=not progress, file=sys.stderr)
+    bar = progress_bar(len(ids), len(done), "scenes", progress)
     if workers <= 1 or len(todo) <= 1:
         _init_worker(source, config, out, digest)
         for sid in todo:
@@ -358,16 +304,11 @@ def gather(source: SceneSource, out: Path, config: BuildConfig, digest: str, met
     import pandas as pd
 
     tables = [pd.read_parquet(out / "scenes" / m["scene_id"] / "pushes.parquet") for m in metas]
-    table = pd.concat(tables, ignore_index=True) if tables else _typed(pd.DataFrame(columns=PUSH_COLUMNS))
-    tmp = out / ".pushes.parquet.tmp"
-    table.to_parquet(tmp, index=False)
-    os.replace(tmp, out / "pushes.parquet")
-
-    h = hashlib.sha256()
-    for m in metas:
-        for name, digest_ in sorted(m["files"].items()):
-            h.update(f"scenes/{m['scene_id']}/{name}:{digest_}\n".encode())
-    h.update(f"pushes.parquet:{sha256_file(out / 'pushes.parquet')}\n".encode())
+    table = pd.concat(tables, ignore_index=True) if tables else typed_table(pd.DataFrame(columns=PUSH_COLUMNS))
+    clean_stale_temporaries(out)
+    with atomic_path(out / "pushes.parquet") as tmp:
+        table.to_parquet(tmp, index=False)
+    checksum = dataset_checksum([(m["scene_id"], m["files"]) for m in metas], sha256_file(out / "pushes.parquet"))
 
     totals: dict[str, int] = {}
     for m in metas:
@@ -409,11 +350,11 @@ def gather(source: SceneSource, out: Path, config: BuildConfig, digest: str, met
             "scenes_by_split": _count([m["split"] for m in metas]),
             **{k: int(v) for k, v in sorted(totals.items())},
         },
-        "checksum": h.hexdigest(),
+        "checksum": checksum,
     }
     if hasattr(source, "report"):
         manifest["build_report"] = source.report()
-    write_json_atomic(out / "manifest.json", manifest)
+    write_json(out / "manifest.json", manifest)
     return manifest
 
 
@@ -424,36 +365,3 @@ def _count(values) -> dict:
     return dict(sorted(out.items()))
 
 
-# ---- reading -------------------------------------------------------------------------------------------------
-def load_manifest(path: str | os.PathLike) -> dict:
-    """The manifest of a dataset folder, checked for the format version; DatasetError names the problem."""
-    path = Path(path)
-    manifest = path / "manifest.json"
-    if not path.is_dir():
-        raise DatasetError(f"{path}: no such dataset folder (build one with `forscene-bench data build --out {path}`)")
-    if not manifest.exists():
-        raise DatasetError(f"{manifest}: missing; {path} is not a complete dataset (an interrupted build? run it again)")
-    try:
-        m = json.loads(manifest.read_text())
-    except (OSError, json.JSONDecodeError) as e:
-        raise DatasetError(f"{manifest}: unreadable ({e})") from None
-    if m.get("format_version") != FORMAT_VERSION:
-        raise DatasetError(f"{manifest}: field 'format_version' is {m.get('format_version')!r}; this version reads {FORMAT_VERSION!r}")
-    return m
-
-
-def load_pushes(path: str | os.PathLike):
-    """The push table of a dataset folder as a pandas DataFrame (manifest checked first)."""
-    import pandas as pd
-
-    load_manifest(path)
-    table_path = Path(path) / "pushes.parquet"
-    try:
-        return pd.read_parquet(table_path)
-    except Exception as e:  # pyarrow raises several types for a corrupt file
-        raise DatasetError(f"{table_path}: unreadable push table ({e})") from None
-
-
-def labels_of(table) -> np.ndarray:
-    """The (N, 6) int64 label array of a push table."""
-    return table[LABEL_COLUMNS].to_numpy(np.int64)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from benchmark.data.build import LABEL_COLUMNS, labels_of, load_manifest, load_pushes
+from benchmark.data.format import LABEL_COLUMNS, labels_of, load_manifest, load_pushes
 from benchmark.labels.directions import CLASS_NAMES, SEQUENCE_LENGTH, STOP
 
 
