@@ -13,7 +13,7 @@ import pytest
 
 from benchmark.registry import list_models
 from benchmark import cli
-from benchmark.data.build import labels_of, load_pushes
+from benchmark.data.format import labels_of, load_pushes
 from benchmark.labels.directions import CLASS_NAMES, describe
 from conftest import tiny_sets
 

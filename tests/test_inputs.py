@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from benchmark.data.build import labels_of, load_manifest, load_pushes
+from benchmark.data.format import labels_of, load_manifest, load_pushes
 from benchmark.errors import DatasetError
 from benchmark.labels.directions import NUM_CLASSES, SEQUENCE_LENGTH, STOP
 from benchmark.inputs.force_image import azimuth_from_colour, box_masks, force_images, rgb_to_hsv

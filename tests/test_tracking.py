@@ -9,7 +9,7 @@ import pytorch_lightning as pl
 import yaml
 from mlflow.tracking import MlflowClient
 
-from benchmark.data.build import FORMAT_VERSION, load_manifest
+from benchmark.data.format import FORMAT_VERSION, load_manifest
 from benchmark.train.run import run_experiment
 from benchmark.tracking import default_tracking_uri, resolve_tracking_uri
 from benchmark.train.config import resolve_config

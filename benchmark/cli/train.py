@@ -155,7 +155,7 @@ def cmd_evaluate(args) -> int:
     import pandas as pd
 
     from benchmark.errors import PredictionsError
-    from benchmark.data.build import labels_of, load_pushes
+    from benchmark.data.format import labels_of, load_pushes
     from benchmark.eval.metrics import evaluate, most_frequent_sequence_baseline
     from benchmark.train.run import SUMMARY_KEYS
 

@@ -83,7 +83,7 @@ def show_sample(dataset_dir, sample: str, out) -> Path:
     import cv2
 
     from benchmark.errors import UserError
-    from benchmark.data.build import LABEL_COLUMNS, load_pushes
+    from benchmark.data.format import LABEL_COLUMNS, load_pushes
     from benchmark.scenes.model import load_scene
 
     dataset_dir = Path(dataset_dir)

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmark.errors import CheckpointError
-from benchmark.data.build import load_manifest
+from benchmark.data.format import load_manifest
 from benchmark.train.config import RunConfig, config_yaml, flat_params
 
 DEFAULT_DATA = Path("data") / "forscene-procedural"  # relative to the current directory
@@ -242,7 +242,7 @@ def _write_outputs(run_dir: Path, config, dm, test, preds, metrics, baseline, be
     """Predictions table, metrics JSON and figures in the run folder; (path, artifact folder) pairs."""
     import pandas as pd
 
-    from benchmark.data.build import LABEL_COLUMNS
+    from benchmark.data.format import LABEL_COLUMNS
     from benchmark.eval.figures import Sample, pick_samples, relaxed_curves, sample_grid
     from benchmark.inputs.datamodule import read_rgb
 
