@@ -32,7 +32,7 @@ except ImportError:  # run from a plain checkout
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmark.sim.physics import PhysicsConfig, Simulator
-from benchmark.scenes.sunrgbd.legacy import SunRgbdSource, export_scene, load_images
+from benchmark.scenes.sunrgbd import SunRgbdSource, export_scene, load_images
 
 FIXTURE = Path(__file__).resolve().parents[2] / "shared" / "fixtures" / "sunrgbd" / "kv1" / "b3dodata" / "img_0063"
 

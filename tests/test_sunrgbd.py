@@ -15,9 +15,10 @@ import pytest
 
 from benchmark.scenes.categories import PUSHED
 from benchmark.labels.directions import STOP, label_sequence
-from benchmark.labels.forces import ForceConfig, ray_box, sample_pushes
+from benchmark.labels.forces import ForceConfig, sample_pushes
+from benchmark.scenes.geometry import ray_box
 from benchmark.scenes.model import Box
-from benchmark.scenes.sunrgbd.legacy import SkipScene, SunRgbdSource, SupportConfig, apply_support, box_from_polygon, box_instances, decode_depth, encode_depth, export_scene, find_scene_folders, load_images, normalise_split_path, read_scene, read_split_file
+from benchmark.scenes.sunrgbd import SkipScene, SunRgbdSource, SupportConfig, apply_support, box_from_polygon, box_instances, decode_depth, encode_depth, export_scene, find_scene_folders, load_images, normalise_split_path, read_scene, read_split_file
 from benchmark.errors import SunRgbdError
 
 FIXTURES = Path(__file__).resolve().parents[2] / "shared" / "fixtures" / "sunrgbd"
@@ -369,7 +370,7 @@ def test_export_is_atomic_and_refuses_to_overwrite(procedural_root, tmp_path, mo
     export_scene(im.scene, im.rgb, im.depth, tmp_path, overwrite=True)
     assert sorted(_tree(tmp_path)) == sorted(before)  # same files, no leftovers
     # a failure half-way leaves neither the scene folder nor a temporary one
-    import benchmark.scenes.sunrgbd.legacy as mod
+    import benchmark.scenes.sunrgbd.export as mod
 
     def broken(*a, **k):
         raise OSError("disk full")
@@ -479,7 +480,8 @@ def test_root_without_scenes_is_a_clear_error(tmp_path):
 # ---- end to end -----------------------------------------------------------------------------------------------
 @needs_fixture
 def test_build_dataset_from_a_sunrgbd_root(tmp_path, procedural_root):
-    from benchmark.data.build import BuildConfig, build_dataset, load_pushes
+    from benchmark.data.build import BuildConfig, build_dataset
+    from benchmark.data.format import load_pushes
     from benchmark.scenes.model import load_scene
 
     root = tmp_path / "SUNRGBD"

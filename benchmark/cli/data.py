@@ -17,6 +17,7 @@ def cmd_data_build(args) -> int:
     if args.scenes is not None and args.scenes < 1:
         raise UserError(f"--scenes: must be a positive integer, got {args.scenes}")
     args.out = args.out or f"data/forscene-{args.source}"
+    config = BuildConfig(seed=args.seed)
 
     if args.source == "procedural":
         from benchmark.scenes.sources import ProceduralSource
@@ -25,13 +26,13 @@ def cmd_data_build(args) -> int:
     elif args.source == "sunrgbd":
         if args.root is None:
             raise UserError("--source sunrgbd needs --root PATH (the SUN RGB-D folder)")
-        from benchmark.scenes.sunrgbd.legacy import SunRgbdSource
+        from benchmark.scenes.sunrgbd import SunRgbdSource
 
-        source = SunRgbdSource(args.root, split_file=args.split_file, limit=args.scenes)
+        source = SunRgbdSource(args.root, split_file=args.split_file, limit=args.scenes,
+                               wall_thickness=config.physics.wall_thickness)
     else:  # argparse restricts the choices
         raise UserError(f"unknown --source {args.source!r}")
-    manifest = build_dataset(source, args.out, BuildConfig(seed=args.seed), workers=args.workers,
-                             progress=not args.quiet)
+    manifest = build_dataset(source, args.out, config, workers=args.workers, progress=not args.quiet)
     c = manifest["counts"]
     print(f"dataset {args.out}: {c['scenes']} scenes, {c['pushes']} pushes "
           f"(by split {c['pushes_by_split']}), checksum {manifest['checksum'][:12]}")

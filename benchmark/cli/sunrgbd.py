@@ -39,12 +39,12 @@ def add_parsers(data_subparsers) -> None:
 
 def _scenes_from_dataset(folder: Path):
     """(scene, rgb, depth metres) of every complete shard of a dataset folder, in scene order."""
-    import cv2
     import numpy as np
 
     from benchmark.data.format import load_manifest, read_shard_metadata
-    from benchmark.scenes.model import load_scene
     from benchmark.errors import SunRgbdError
+    from benchmark.files.images import read_depth, read_rgb
+    from benchmark.scenes.model import load_scene
 
     load_manifest(folder)  # a clear DatasetError for a folder that is not a complete dataset
     shards = sorted(p for p in (folder / "scenes").iterdir() if p.is_dir() and not p.name.startswith("."))
@@ -54,11 +54,9 @@ def _scenes_from_dataset(folder: Path):
         scene = load_scene(shard / "scene.json")
         rgb_path = shard / (scene.rgb or "rgb.png")
         depth_path = shard / (scene.depth or "depth.png")
-        bgr = cv2.imread(str(rgb_path), cv2.IMREAD_COLOR)
-        depth_mm = cv2.imread(str(depth_path), cv2.IMREAD_UNCHANGED)
-        if bgr is None or depth_mm is None or depth_mm.dtype != np.uint16:
-            raise SunRgbdError(f"{shard}: cannot read {rgb_path.name} or a 16-bit {depth_path.name}")
-        yield scene, cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), depth_mm.astype(np.float32) / 1000.0
+        rgb = read_rgb(rgb_path, error=SunRgbdError)
+        depth_mm = read_depth(depth_path, error=SunRgbdError)
+        yield scene, rgb, depth_mm.astype(np.float32) / 1000.0
 
 
 def _scenes_generated(n: int, seed: int):
@@ -75,7 +73,7 @@ def _scenes_generated(n: int, seed: int):
 
 def cmd_export_sunrgbd(args) -> int:
     from benchmark.errors import UserError
-    from benchmark.scenes.sunrgbd.legacy import export_scene
+    from benchmark.scenes.sunrgbd import export_scene
 
     target = Path(args.scenes)
     if target.is_dir():

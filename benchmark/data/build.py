@@ -263,6 +263,10 @@ def build_dataset(source: SceneSource, out: str | os.PathLike, config: BuildConf
                   workers: int = 1, progress: bool = True) -> dict:
     """Build (or resume) a dataset; returns the manifest."""
     out = Path(out)
+    thickness = getattr(source, "wall_thickness", config.physics.wall_thickness)
+    if thickness != config.physics.wall_thickness:  # the SUN RGB-D support policy must see the simulator's walls
+        raise DatasetError(f"source {source.name!r}: wall_thickness {thickness} differs from the build's "
+                           f"physics.wall_thickness {config.physics.wall_thickness}; make the source with the latter")
     digest = build_digest(source, config)
     check_output_folder(out, digest)
     scenes_dir = out / "scenes"
