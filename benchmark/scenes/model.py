@@ -242,7 +242,9 @@ def load_scene(path: str | os.PathLike) -> Scene:
 
 
 def _list(a) -> list:
-    return np.asarray(a, float).round(9).tolist()
+    """Floats written in full (the shortest repr that reads back to the same float64): a scene read from its
+    JSON is the very scene that was simulated, so a fresh simulation reproduces its labels exactly."""
+    return np.asarray(a, float).tolist()
 
 
 class _SceneParser:
