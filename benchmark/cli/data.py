@@ -44,7 +44,9 @@ def cmd_data_build(args) -> int:
 def cmd_data_info(args) -> int:
     from benchmark.data.info import dataset_info, format_info
 
-    print(format_info(dataset_info(args.dir)))
+    if args.no_verify and args.full_verify:
+        raise UserError("--no-verify and --full-verify exclude each other")
+    print(format_info(dataset_info(args.dir, verify=not args.no_verify, full=args.full_verify)))
     return 0
 
 
@@ -106,6 +108,11 @@ def add_parsers(sub) -> None:
     b.set_defaults(func=cmd_data_build)
     i = dsub.add_parser("info", help="counts and histograms of a dataset")
     i.add_argument("dir")
+    i.add_argument("--no-verify", action="store_true",
+                   help="skip recomputing the dataset checksum from the files (faster; edits go unnoticed)")
+    i.add_argument("--full-verify", action="store_true",
+                   help="hash every file again (by default files whose size and time are unchanged since the "
+                        "last check are trusted)")
     i.set_defaults(func=cmd_data_info)
     s = dsub.add_parser("show", help="draw one push: image, box, force arrow, true motion, force image")
     s.add_argument("dir")

@@ -312,7 +312,8 @@ def gather(source: SceneSource, out: Path, config: BuildConfig, digest: str, met
     clean_stale_temporaries(out)
     with atomic_path(out / "pushes.parquet") as tmp:
         table.to_parquet(tmp, index=False)
-    checksum = dataset_checksum([(m["scene_id"], m["files"]) for m in metas], sha256_file(out / "pushes.parquet"))
+    table_sha256 = sha256_file(out / "pushes.parquet")
+    checksum = dataset_checksum([(m["scene_id"], m["files"]) for m in metas], table_sha256)
 
     totals: dict[str, int] = {}
     for m in metas:
@@ -354,6 +355,8 @@ def gather(source: SceneSource, out: Path, config: BuildConfig, digest: str, met
             "scenes_by_split": _count([m["split"] for m in metas]),
             **{k: int(v) for k, v in sorted(totals.items())},
         },
+        "scene_ids": [m["scene_id"] for m in metas],  # the shards in checksum order (benchmark.data.verify)
+        "table_sha256": table_sha256,
         "checksum": checksum,
     }
     if hasattr(source, "report"):

@@ -8,8 +8,15 @@ from benchmark.data.format import LABEL_COLUMNS, labels_of, load_manifest, load_
 from benchmark.labels.directions import CLASS_NAMES, SEQUENCE_LENGTH, STOP
 
 
-def dataset_info(path) -> dict:
-    manifest = load_manifest(path)
+def dataset_info(path, verify: bool = True, full: bool = False) -> dict:
+    """Counts and histograms of a dataset; with ``verify`` its checksum is first recomputed from the files
+    (:func:`benchmark.data.verify.verify_dataset`, ``full`` re-hashes every file)."""
+    if verify:
+        from benchmark.data.verify import verify_dataset
+
+        manifest = verify_dataset(path, full=full)
+    else:
+        manifest = load_manifest(path)
     table = load_pushes(path)
     labels = labels_of(table)
     lengths = table["seq_len"].to_numpy()
@@ -20,6 +27,7 @@ def dataset_info(path) -> dict:
         "source": manifest["source"],
         "seed": manifest["seed"],
         "checksum": manifest["checksum"],
+        "verified": "all files hashed" if verify and full else "verified" if verify else "not verified (--no-verify)",
         "counts": manifest["counts"],
         "no_motion_share": float(np.mean(first == STOP)) if len(table) else float("nan"),
         "length_histogram": {int(L): int(np.sum(lengths == L)) for L in range(1, SEQUENCE_LENGTH + 1)},
@@ -36,7 +44,8 @@ def format_info(info: dict) -> str:
 
     c = info["counts"]
     lines = [
-        f"dataset   {info['path']}  (source {info['source']}, seed {info['seed']}, checksum {info['checksum'][:12]})",
+        f"dataset   {info['path']}  (source {info['source']}, seed {info['seed']}, checksum {info['checksum'][:12]}, "
+        f"{info['verified']})",
         f"scenes    {c['scenes']}  by split {c.get('scenes_by_split', {})}",
         f"pushes    {c['pushes']}  by split {c.get('pushes_by_split', {})}",
         f"objects   {c.get('objects', 0)} in scenes, {c.get('pushable', 0)} pushable, "

@@ -1,0 +1,99 @@
+"""Verify a dataset folder against its manifest: the checksum recomputed from the files.
+
+The manifest's ``checksum`` (:func:`benchmark.data.format.dataset_checksum`) covers every shard file through
+the sha256 its ``metadata.json`` records, and the push table. :func:`verify_dataset` hashes every listed file
+again and compares: a file edited, truncated or deleted after the build raises :class:`DatasetError` naming
+it. Files the build did not list (a training input cache, for example) are not looked at.
+
+Fast path: after a successful check the size, modification time and sha256 of every file are kept in
+``<dataset>/.verified.json``; the next check (``full=False``) re-hashes only files whose size or time
+changed. ``full=True`` re-hashes everything. Datasets built before the manifest recorded ``scene_ids`` and
+``table_sha256`` are verified too (their shards in sorted order; a changed table is then named with the
+shards' records as the alternative).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+from benchmark.data.format import dataset_checksum, load_manifest, read_shard_metadata, sha256_file
+from benchmark.errors import DatasetError
+from benchmark.files.atomic import write_json
+
+CACHE_NAME = ".verified.json"
+REBUILD = "rebuild it with `forscene-bench data build` (same --seed and --scenes), or pass --no-verify to skip"
+
+
+class _Hashes:
+    """sha256 of dataset files, reusing the cached value where size and mtime are unchanged."""
+
+    def __init__(self, root: Path, use_cache: bool):
+        self.root = root
+        self.old: dict = {}
+        if use_cache:
+            try:
+                self.old = json.loads((root / CACHE_NAME).read_text()).get("files", {})
+            except (OSError, ValueError, AttributeError):
+                self.old = {}
+        self.new: dict = {}
+
+    def __call__(self, rel: str) -> str:
+        path = self.root / rel
+        try:
+            st = path.stat()
+        except FileNotFoundError:
+            raise DatasetError(f"{path}: missing (deleted after the build); {REBUILD}") from None
+        key = [st.st_size, st.st_mtime_ns]
+        cached = self.old.get(rel)
+        digest = cached[2] if isinstance(cached, list) and len(cached) == 3 and cached[:2] == key else sha256_file(path)
+        self.new[rel] = [*key, digest]
+        return digest
+
+    def save(self, checksum: str) -> None:
+        try:
+            write_json(self.root / CACHE_NAME, {"checksum": checksum, "files": self.new}, indent=None)
+        except OSError:  # a read-only dataset: verifying still works, only slower next time
+            pass
+
+
+def verify_dataset(path: str | os.PathLike, full: bool = False) -> dict:
+    """Recompute ``path``'s checksum from its files and return its manifest; DatasetError naming the changed file.
+
+    ``full=False`` trusts the cached hash of a file whose size and modification time are unchanged since the
+    last check (see the module docstring); ``full=True`` hashes every file."""
+    root = Path(path)
+    manifest = load_manifest(root)
+    hashes = _Hashes(root, use_cache=not full)
+    scenes_dir = root / "scenes"
+    ids = manifest.get("scene_ids")
+    if ids is None:  # an older manifest: the builder gathered the shards in scene-id order
+        ids = sorted(p.name for p in scenes_dir.iterdir() if p.is_dir() and not p.name.startswith(".")) \
+            if scenes_dir.is_dir() else []
+    expected = manifest.get("counts", {}).get("scenes")
+    if expected is not None and len(ids) != expected:
+        raise DatasetError(f"{scenes_dir}: {len(ids)} shards, the manifest counts {expected}; {REBUILD}")
+    shards = []
+    for sid in ids:
+        meta = read_shard_metadata(scenes_dir / sid)
+        if meta is None or not isinstance(meta.get("files"), dict):
+            raise DatasetError(f"{scenes_dir / sid / 'metadata.json'}: missing or unreadable; {REBUILD}")
+        for name, recorded in sorted(meta["files"].items()):
+            rel = f"scenes/{sid}/{name}"
+            if hashes(rel) != recorded:
+                raise DatasetError(f"{root / rel}: edited after the build (its sha256 differs from the one in "
+                                   f"{scenes_dir / sid / 'metadata.json'}); {REBUILD}")
+        shards.append((sid, meta["files"]))
+    table = hashes("pushes.parquet")
+    recorded_table = manifest.get("table_sha256")
+    if recorded_table is not None and table != recorded_table:
+        raise DatasetError(f"{root / 'pushes.parquet'}: edited after the build (its sha256 differs from the "
+                           f"manifest's table_sha256); {REBUILD}")
+    if dataset_checksum(shards, table) != manifest.get("checksum"):
+        suspects = "a shard's metadata.json or the manifest's checksum" if recorded_table is not None else \
+            "pushes.parquet or a shard's metadata.json"
+        raise DatasetError(f"{root / 'manifest.json'}: field 'checksum' does not match the files ({suspects} was "
+                           f"edited after the build); {REBUILD}")
+    hashes.save(manifest["checksum"])
+    return manifest
