@@ -215,11 +215,14 @@ def test_mirror_augmentation_flips_the_whole_push(dm):
 def test_training_split_mirrors_only_when_asked(tiny_dataset):
     dm = ForSceneDataModule(tiny_dataset, InputConfig(size=SIZE, batch_size=8, hflip=True, seed=0))
     dm.setup("fit")
-    assert dm.splits["train"].rng is not None and dm.splits["val"].rng is None and dm.splits["test"].rng is None
     split = dm.splits["train"]
-    rows = list(range(len(split)))
-    labels = split.__getitems__(rows)["labels"].numpy()
-    truth = split.labels
+    for name in ("val", "test"):  # evaluation batches are never mirrored
+        batch = next(iter(dm.val_dataloader() if name == "val" else dm.test_dataloader()))
+        assert torch.equal(batch["labels"], torch.from_numpy(dm.splits[name].labels[batch["row"].numpy()]))
+    batches = list(dm.train_dataloader())
+    rows = torch.cat([b["row"] for b in batches]).numpy()
+    labels = torch.cat([b["labels"] for b in batches]).numpy()
+    truth = split.labels[rows]
     mirrored = MIRRORED_CLASS[truth]
     assert ((labels == truth) | (labels == mirrored)).all(axis=1).all()
     changed = ~(truth == mirrored).all(axis=1)

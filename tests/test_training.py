@@ -130,10 +130,12 @@ def test_fast_dev_run_every_registered_model(name, tiny_dataset):
     assert math.isfinite(float(trainer.callback_metrics["train/loss"]))
     assert "val/exact" in trainer.callback_metrics
     trainer.test(recipe, datamodule=dm, verbose=False)
-    preds = recipe.test_predictions
-    assert preds.shape == (config.eval_batch_size if len(dm.splits["test"]) > config.eval_batch_size
-                           else len(dm.splits["test"]), SEQUENCE_LENGTH)
+    assert set(recipe.test_metrics) == {"test/exact", "test/exact_moving", "test/knear_1", "test/edit_1"}
+    (out,) = trainer.predict(recipe, datamodule=dm)  # fast_dev_run: one batch
+    preds = out["pred"]
+    assert preds.shape == (min(config.eval_batch_size, len(dm.splits["test"])), SEQUENCE_LENGTH)
     assert ((preds >= 0) & (preds <= STOP)).all()
+    assert torch.equal(out["row"], torch.arange(len(preds)))
 
 
 # ------------------------------------------------------------------------------------- the model learns

@@ -1,20 +1,17 @@
-"""Sub-commands ``run``, ``evaluate``, ``predict`` and ``models`` (wired by ``benchmark.cli``).
+"""Sub-commands ``run``, ``evaluate``, ``predict`` and ``models`` (wired by ``benchmark.cli``): parse, call the
+library, print.
 
 Import-light: torch, Lightning and MLflow are imported inside the commands, so ``forscene-bench --help``
 stays fast.
 
 Predictions file (``forscene-bench evaluate --data DIR --predictions FILE``), for methods written outside
-this framework: CSV (``.csv``) or Parquet (``.parquet`` / ``.pq``), one row per *test* push of the dataset,
-columns ``push_id`` (the dataset's ids, ``pushes.parquet``) and ``pred_0`` .. ``pred_5`` (integer class
-indices 0-17, 17 = stop; labels after the first stop are ignored). Other columns are ignored. Every test
-push must appear exactly once; ``runs/<run_id>/predictions/test_predictions.parquet`` has this format.
+this framework: CSV or Parquet, one row per *test* push, columns ``push_id`` and ``pred_0`` .. ``pred_5``
+(class indices 0-17, 17 = stop). The format and its scoring are ``benchmark.eval.predictions``.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
-
-PRED_COLUMNS = [f"pred_{t}" for t in range(6)]
 
 
 def add_parsers(sub) -> None:
@@ -92,90 +89,15 @@ def _check_model(name: str) -> None:
 # ---------------------------------------------------------------------------------------------- evaluate
 
 
-def read_predictions(path) -> "object":
-    """A predictions file as a pandas DataFrame with push_id and pred_0..pred_5 (PredictionsError otherwise)."""
-    import pandas as pd
-
-    from benchmark.errors import PredictionsError
-
-    path = Path(path)
-    if not path.is_file():
-        raise PredictionsError(f"{path}: predictions file not found")
-    suffix = path.suffix.lower()
-    try:
-        if suffix == ".csv":
-            df = pd.read_csv(path)
-        elif suffix in (".parquet", ".pq"):
-            df = pd.read_parquet(path)
-        else:
-            raise PredictionsError(f"{path}: unknown predictions format {suffix!r}; use .csv or .parquet")
-    except PredictionsError:
-        raise
-    except Exception as e:
-        raise PredictionsError(f"{path}: unreadable predictions file ({e})") from None
-    missing = [c for c in ["push_id", *PRED_COLUMNS] if c not in df.columns]
-    if missing:
-        raise PredictionsError(f"{path}: missing columns {missing}; expected push_id, {', '.join(PRED_COLUMNS)}")
-    dup = df["push_id"][df["push_id"].duplicated()]
-    if len(dup):
-        raise PredictionsError(f"{path}: {len(dup)} duplicated push ids, e.g. {list(dup.head(3))}")
-    return df
-
-
-def match_predictions(df, test_table, path):
-    """(N, 6) int64 predictions in the order of ``test_table``; PredictionsError on missing or extra ids."""
-    import numpy as np
-
-    from benchmark.errors import PredictionsError
-
-    ids = test_table["push_id"].astype(str)
-    given = df["push_id"].astype(str)
-    missing = ids[~ids.isin(set(given))]
-    extra = given[~given.isin(set(ids))]
-    problems = []
-    if len(missing):
-        problems.append(f"{len(missing)} test push ids missing, e.g. {list(missing.head(3))}")
-    if len(extra):
-        problems.append(f"{len(extra)} ids that are not test pushes of this dataset, e.g. {list(extra.head(3))}")
-    if problems:
-        raise PredictionsError(f"{path}: " + "; ".join(problems) + f" (the test split has {len(ids)} pushes)")
-    values = df.set_index(given)[PRED_COLUMNS].loc[ids.to_numpy()]
-    arr = values.to_numpy()
-    if not np.issubdtype(arr.dtype, np.integer):
-        if np.issubdtype(arr.dtype, np.floating) and np.isfinite(arr).all() and (arr == np.round(arr)).all():
-            arr = arr.astype(np.int64)
-        else:
-            raise PredictionsError(f"{path}: columns pred_0..pred_5 must hold integer class indices 0..17")
-    return arr.astype(np.int64)
-
-
 def cmd_evaluate(args) -> int:
     import json
 
-    import pandas as pd
+    from benchmark.eval.predictions import score_predictions, summary_table
 
-    from benchmark.errors import PredictionsError
-    from benchmark.data.format import labels_of, load_pushes
-    from benchmark.eval.metrics import evaluate, most_frequent_sequence_baseline
-    from benchmark.train.run import SUMMARY_KEYS
-
-    table = load_pushes(args.data)
-    test = table[table["split"] == "test"].reset_index(drop=True)
-    train = table[table["split"] == "train"]
-    df = read_predictions(args.predictions)
-    preds = match_predictions(df, test, args.predictions)
-    truth = labels_of(test)
-    try:
-        metrics = evaluate(truth, preds, test["category"].to_numpy())
-    except ValueError as e:
-        raise PredictionsError(f"{args.predictions}: {e}") from None
-    cols = {"predictions": metrics}
-    if len(train):
-        cols["most-frequent"] = evaluate(truth, most_frequent_sequence_baseline(labels_of(train), len(test)))
-    out = pd.DataFrame({name: [100.0 * m[k] for k in SUMMARY_KEYS] for name, m in cols.items()}, index=SUMMARY_KEYS)
-    out.index.name = f"test (%), n={metrics['n']}"
-    print(out.round(2).to_string())
+    scores = score_predictions(args.data, args.predictions)
+    print(summary_table(scores).to_string())
     if args.json:
+        metrics = scores["predictions"]
         print(json.dumps({k: (None if isinstance(v, float) and v != v else v) for k, v in metrics.items()}))
     return 0
 
@@ -194,15 +116,14 @@ def _parse_box(text: str) -> list[float]:
 
 
 def cmd_predict(args) -> int:
-    import numpy as np
     import torch
 
     from benchmark.cli.args import parse_vector
     from benchmark.errors import QueryError
-    from benchmark.errors import DatasetError
-    from benchmark.labels.directions import describe
     from benchmark.eval.figures import Sample, draw_prediction
-    from benchmark.inputs.datamodule import make_model_inputs, read_depth, read_rgb
+    from benchmark.files.images import read_depth, read_rgb
+    from benchmark.inputs.batch import make_model_inputs, query_batch
+    from benchmark.labels.directions import describe
     from benchmark.train.recipe import load_checkpoint, needs_depth
 
     box = _parse_box(args.box)
@@ -210,11 +131,8 @@ def cmd_predict(args) -> int:
     if not 1 <= args.level <= args.n_levels:
         raise QueryError(f"--level: must be in 1..{args.n_levels} (--n-levels), got {args.level}")
     model, config = load_checkpoint(args.checkpoint)
-    try:
-        rgb = read_rgb(Path(args.image))
-        depth = read_depth(Path(args.depth)) if args.depth else None
-    except DatasetError as e:
-        raise QueryError(str(e)) from None
+    rgb = read_rgb(args.image, error=QueryError)
+    depth = read_depth(args.depth, error=QueryError) if args.depth else None
     src_h, src_w = rgb.shape[:2]
     if not (0 <= u < src_w and 0 <= v < src_h):
         raise QueryError(f"--point: ({u:g}, {v:g}) lies outside the {src_w}x{src_h} image")
@@ -224,21 +142,8 @@ def cmd_predict(args) -> int:
     if depth is not None and depth.shape != rgb.shape[:2]:
         raise QueryError(f"--depth: {depth.shape[1]}x{depth.shape[0]} does not match the image's {src_w}x{src_h}")
 
-    import cv2
-
-    h, w = config.size
-    raw = {
-        "rgb": torch.from_numpy(cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA))[None],
-        "box": torch.tensor([box], dtype=torch.float32),
-        "impact": torch.tensor([[int(u), int(v)]], dtype=torch.float32),
-        "azimuth": torch.tensor([args.azimuth], dtype=torch.float32),
-        "level": torch.tensor([float(args.level)]),
-        "n_levels": torch.tensor([float(args.n_levels)]),
-        "src_hw": torch.tensor([[src_h, src_w]]),
-    }
-    if use_depth:
-        d = cv2.resize(depth, (w, h), interpolation=cv2.INTER_NEAREST)
-        raw["depth"] = torch.from_numpy(d.astype(np.int32))[None]
+    raw = query_batch(rgb, box, (int(u), int(v)), args.azimuth, args.level, args.n_levels, config.size,
+                      depth=depth if use_depth else None)  # resized as the input cache does
     with torch.no_grad():
         labels = model.predict(make_model_inputs(raw, use_depth, config.force_sigma_min_px))[0].numpy()
     names = describe(labels)

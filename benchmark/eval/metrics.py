@@ -14,9 +14,9 @@ stop never count (``directions.terminate``). The conventions of each metric:
     The same, over the ``n_moving`` sequences whose truth is not all stop -- the number the authors' released
     code reports (it leaves out samples whose truth is all stop). NaN if there are none.
 ``exact_ci_low``, ``exact_ci_high``
-    Percentile bootstrap interval (95 %) of ``exact``: rows resampled with replacement ``n_boot`` times under
-    an explicit ``seed``. The number of correct rows in a resample of a 0/1 vector is exactly
-    Binomial(n, exact), so the resamples are drawn that way: identical in distribution, and vectorised.
+    The exact binomial (Clopper-Pearson) 95 % interval of ``exact``: the number of exactly right sequences is
+    Binomial(n, p), and the interval is ``scipy.stats.binomtest(k, n).proportion_ci(0.95, "exact")``. It never
+    has zero width (at k = n it is [(alpha / 2) ** (1 / n), 1]) and covers p at least 95 % of the time.
 ``knear_{k}``, k = 0..4
     A step is right if the predicted class is among the k nearest directions to the true one by angle
     (k = 0: the same class). Ties in angle go to the lower class index, so the set for k always has k + 1
@@ -56,9 +56,7 @@ from benchmark.labels.directions import (
 KNEAR_KS = (0, 1, 2, 3, 4)  # k of the k-nearest relaxation (paper fig. 5a)
 EDIT_KS = (0, 1, 2, 3, 4, 5)  # k of the edit-distance relaxation (paper fig. 5b)
 LENGTHS = tuple(range(1, SEQUENCE_LENGTH + 1))  # the paper's sequence lengths 1..6
-DEFAULT_N_BOOT = 1000  # bootstrap resamples
-DEFAULT_SEED = 0  # bootstrap seed (seed 0 is a seed)
-CONFIDENCE = 0.95  # bootstrap interval coverage
+CONFIDENCE = 0.95  # coverage of the exact interval
 _NEVER = NUM_CLASSES  # the k-nearest rank of a pair that never matches (stop vs a direction)
 _ANGLE_DECIMALS = 6  # angles (degrees) are rounded so float noise cannot break a tie in angle
 
@@ -216,27 +214,15 @@ def _share(correct: np.ndarray) -> float:
     return float(correct.mean()) if correct.size else float("nan")
 
 
-def bootstrap_interval(
-    correct, n_boot: int = DEFAULT_N_BOOT, seed: int = DEFAULT_SEED, confidence: float = CONFIDENCE
-) -> tuple[float, float]:
-    """Percentile bootstrap interval of the mean of a 0/1 vector ``correct`` ``(N,)``.
+def binomial_interval(correct, confidence: float = CONFIDENCE) -> tuple[float, float]:
+    """Exact binomial (Clopper-Pearson) interval of the share of True in ``correct`` ``(N,)``; NaN if empty."""
+    from scipy.stats import binomtest
 
-    Resampling N rows with replacement gives Binomial(N, mean) correct rows, so each resample's mean is drawn
-    as ``binomial(N, mean) / N``: the same distribution as index resampling, without an (n_boot, N) array.
-    """
-    if isinstance(n_boot, bool) or not isinstance(n_boot, (int, np.integer)) or n_boot < 1:
-        raise ValueError(f"n_boot must be a positive integer, got {n_boot!r}")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
-        raise ValueError(f"seed must be an integer (an explicit seed keeps the interval reproducible), got {seed!r}")
     correct = np.asarray(correct, dtype=bool)
-    n = correct.size
-    if n == 0:
+    if correct.size == 0:
         return float("nan"), float("nan")
-    rng = np.random.default_rng(seed)
-    means = rng.binomial(n, correct.mean(), size=n_boot) / n  # (n_boot,)
-    alpha = 1.0 - confidence
-    low, high = np.quantile(means, [alpha / 2, 1 - alpha / 2])
-    return float(low), float(high)
+    ci = binomtest(int(correct.sum()), int(correct.size)).proportion_ci(confidence_level=confidence, method="exact")
+    return float(ci.low), float(ci.high)
 
 
 def _grouped_exact(exact: np.ndarray, groups: np.ndarray, n_groups: int) -> tuple[np.ndarray, np.ndarray]:
@@ -253,22 +239,19 @@ def _grouped_exact(exact: np.ndarray, groups: np.ndarray, n_groups: int) -> tupl
 # --------------------------------------------------------------------------------------------------------
 
 
-def evaluate(
-    y_true,
-    y_pred,
-    categories=None,
-    *,
-    n_boot: int = DEFAULT_N_BOOT,
-    seed: int = DEFAULT_SEED,
-) -> dict[str, float]:
-    """All metrics of the module docstring for label arrays ``(N, 6)``; a flat dict in a fixed key order."""
+def evaluate(y_true, y_pred, categories=None, *, confidence: float = CONFIDENCE, n_boot=None,
+             seed=None) -> dict[str, float]:
+    """All metrics of the module docstring for label arrays ``(N, 6)``; a flat dict in a fixed key order.
+
+    ``confidence``: of the exact interval. ``n_boot`` and ``seed`` (of the bootstrap interval this evaluator
+    used before) are accepted for old callers and have no effect: the exact interval needs no resampling."""
     truth, pred = _check_pair(y_true, y_pred)  # (N, 6) each, terminated
     cats = None if categories is None else _check_categories(categories, truth.shape[0])
     n = truth.shape[0]
 
     exact = (truth == pred).all(axis=1)  # (N,) bool
     moving = truth[:, 0] != STOP  # (N,) truth is not all stop
-    low, high = bootstrap_interval(exact, n_boot=n_boot, seed=seed)
+    low, high = binomial_interval(exact, confidence)
     metrics: dict[str, float] = {
         "n": int(n),
         "n_moving": int(moving.sum()),
@@ -311,22 +294,22 @@ def metric_names() -> list[str]:
 
 
 class Evaluator:
-    """``Evaluator(n_boot, seed).eval(y_true, y_pred, categories=None) -> dict`` (OGB / PHYRE style)."""
+    """``Evaluator(confidence).eval(y_true, y_pred, categories=None) -> dict`` (OGB / PHYRE style)."""
 
     expected_input_format = EXPECTED_INPUT_FORMAT
     expected_output_format = EXPECTED_OUTPUT_FORMAT
 
-    def __init__(self, n_boot: int = DEFAULT_N_BOOT, seed: int = DEFAULT_SEED):
-        bootstrap_interval(np.zeros(1, dtype=bool), n_boot=n_boot, seed=seed)  # fail early on bad arguments
-        self.n_boot = n_boot  # bootstrap resamples for the exact interval
-        self.seed = seed  # bootstrap seed
+    def __init__(self, confidence: float = CONFIDENCE):
+        if not 0.0 < confidence < 1.0:
+            raise ValueError(f"confidence must be in (0, 1), got {confidence!r}")
+        self.confidence = confidence  # coverage of the exact interval
 
     def eval(self, y_true, y_pred, categories=None) -> dict[str, float]:
         """All metrics for ``(N, 6)`` label arrays; see ``expected_input_format`` and the module docstring."""
-        return evaluate(y_true, y_pred, categories, n_boot=self.n_boot, seed=self.seed)
+        return evaluate(y_true, y_pred, categories, confidence=self.confidence)
 
     def __repr__(self) -> str:
-        return f"Evaluator(n_boot={self.n_boot}, seed={self.seed})"
+        return f"Evaluator(confidence={self.confidence})"
 
 
 # --------------------------------------------------------------------------------------------------------

@@ -1,189 +1,45 @@
-"""Model inputs: a cache of decoded, resized images and a LightningDataModule over a dataset's splits.
+"""Model inputs over a dataset's splits: the pushes of a split, its batches, and the LightningDataModule.
 
-What a model sees (paper, "Model architecture"; REFERENCE.md):
+Decoding never happens in the training loop: :class:`benchmark.inputs.cache.InputCache` holds every image
+decoded and resized once, as memory maps. A loader batch is a fancy index into them (:meth:`PushSplit.__getitems__`,
+no per-sample Python work) handed to :func:`benchmark.inputs.batch.raw_batch`; force images and masks are then
+made for the whole batch on the batch's device, after transfer (:meth:`ForSceneDataModule.on_after_batch_transfer`).
 
-* ``batch["image"]`` (B, 4|5, H, W) float32: RGB normalised with the ImageNet mean / std, then the mask
-  channel M (the query object's 2D box, Gaussian-blurred, sigma ``force_image.MASK_SIGMA_PX`` = 10 px at
-  source resolution, values in [0, 1]), then for the ``_depth`` models the depth channel
-  ``(clip(d, 0, 8 m) / 8 m - 0.5) / 0.25`` with invalid depth (0) kept at 0 m;
-* ``batch["force_image"]`` (B, 3, H, W) float32 in [0, 1]: the Gaussian blob (sigma 5 px at source
-  resolution) at the impact pixel, coloured by the force colour wheel (``benchmark.inputs.force_image``).
-
-Decoding never happens in the training loop. :class:`InputCache` decodes every scene image once per input
-resolution into memory-mapped ``.npy`` arrays under ``<dataset>/cache/<H>x<W>/`` (RGB uint8 resized with
-``cv2.INTER_AREA``, depth uint16 millimetres resized with ``cv2.INTER_NEAREST`` so invalid pixels stay 0),
-built in a temporary folder and renamed into place, with ``index.json`` recording the dataset checksum; a
-cache whose checksum differs from the manifest's is rebuilt. A loader batch is a fancy index into the memmaps
-(:meth:`PushSplit.__getitems__`, no per-sample Python work); force images and masks are then made for the
-whole batch at once on the batch's device, after transfer (:func:`make_model_inputs`, called from
-:meth:`ForSceneDataModule.on_after_batch_transfer`), so they cost neither disk nor loader time.
+Which rows make a batch is decided by :class:`EpochBatches`, a batch sampler whose plan for an epoch is a pure
+function of (seed, epoch): the training order is a permutation drawn from ``default_rng([seed, epoch])`` and
+the mirror coin flips (``hflip``) come from the same generator, so nothing depends on how many batches an
+earlier process drew. The data module's ``state_dict`` records the epoch and the number of training batches
+the loop has finished in it; a run resumed from a checkpoint (mid-epoch included) skips those and continues
+with exactly the batches, and flips, of the uninterrupted run. On several processes each one takes every
+``world_size``-th batch of the same plan (the evaluation splits: every ``world_size``-th row, padded to equal
+counts with repeats that the metrics drop by row), so the data module shards itself (the Trainer is built with
+``use_distributed_sampler=False``).
 """
 
 from __future__ import annotations
 
-import json
-import os
-import shutil
-from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+import math
 from pathlib import Path
 
 import numpy as np
 import pytorch_lightning as pl
 import torch
 
-from benchmark.data.build import LABEL_COLUMNS, load_manifest, load_pushes
+from benchmark.data.format import LABEL_COLUMNS, load_manifest, load_pushes
 from benchmark.errors import DatasetError
-from benchmark.labels.directions import NUM_CLASSES, SEQUENCE_LENGTH, STOP
-from benchmark.inputs.force_image import FORCE_SIGMA_PX, box_masks_torch, force_images_torch
+from benchmark.inputs.batch import (  # noqa: F401  (re-exported: the names a model input is made with)
+    IMAGENET_MEAN,
+    IMAGENET_STD,
+    MIRRORED_CLASS,
+    make_model_inputs,
+    mirror_,
+    raw_batch,
+)
+from benchmark.inputs.cache import InputCache
+from benchmark.inputs.config import InputConfig, as_size  # noqa: F401  (re-exported)
+from benchmark.labels.directions import NUM_CLASSES, SEQUENCE_LENGTH
 
-CACHE_FORMAT = "forscene-input-cache/1"
-IMAGENET_MEAN = (0.485, 0.456, 0.406)  # RGB normalisation of the image tower input (torchvision's)
-IMAGENET_STD = (0.229, 0.224, 0.225)
-DEPTH_MAX_M = 8.0  # depth is clamped at 8 m (REFERENCE.md, SUN RGB-D) before scaling to [0, 1]
-DEPTH_CENTRE, DEPTH_SCALE = 0.5, 0.25  # depth channel = (d / 8 m - centre) / scale
 SPLITS = ("train", "val", "test")
-
-
-def as_size(size) -> tuple[int, int]:
-    """``64`` or ``(64, 96)`` or ``[64, 96]`` -> ``(H, W)`` positive ints."""
-    if isinstance(size, (int, np.integer)):
-        size = (int(size), int(size))
-    h, w = (int(s) for s in size)
-    if h < 1 or w < 1:
-        raise ValueError(f"input size must be positive, got {size!r}")
-    return h, w
-
-
-# --------------------------------------------------------------------------------------------- decoding
-
-
-def read_rgb(path: Path) -> np.ndarray:
-    """An image file as (H, W, 3) uint8 RGB; DatasetError naming the file if it cannot be decoded."""
-    import cv2
-
-    data = np.fromfile(path, dtype=np.uint8) if path.is_file() else None
-    if data is None:
-        raise DatasetError(f"{path}: image file missing")
-    image = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
-    if image is None:
-        raise DatasetError(f"{path}: cannot decode image (corrupt file or not an image)")
-    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
-
-
-def read_depth(path: Path) -> np.ndarray:
-    """A depth PNG as (H, W) uint16 millimetres; DatasetError naming the file if it cannot be decoded."""
-    import cv2
-
-    data = np.fromfile(path, dtype=np.uint8) if path.is_file() else None
-    if data is None:
-        raise DatasetError(f"{path}: depth file missing")
-    depth = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
-    if depth is None or depth.ndim != 2 or depth.dtype != np.uint16:
-        raise DatasetError(f"{path}: cannot decode a single-channel uint16 depth PNG (corrupt file?)")
-    return depth
-
-
-# ------------------------------------------------------------------------------------------- the cache
-
-
-class InputCache:
-    """Decoded, resized images of one dataset at one resolution, as memory-mapped arrays.
-
-    ``InputCache(dataset_dir, size).ensure()`` builds the cache if it is missing or stale and returns self;
-    then ``rgb`` is (N_images, H, W, 3) uint8, ``depth`` (N_images, H, W) uint16 mm and ``image_index`` maps
-    a push table's ``rgb_path`` to its row. ``root`` defaults to ``<dataset>/cache``.
-    """
-
-    def __init__(self, dataset_dir, size, root=None, workers: int | None = None):
-        self.dataset_dir = Path(dataset_dir)
-        self.size = as_size(size)
-        self.root = Path(root) if root is not None else self.dataset_dir / "cache"
-        self.path = self.root / f"{self.size[0]}x{self.size[1]}"
-        self.workers = workers or min(4, os.cpu_count() or 1)  # cv2 decodes outside the GIL
-        self.rgb: np.ndarray | None = None
-        self.depth: np.ndarray | None = None
-        self.image_index: dict[str, int] = {}
-
-    def _read_index(self, path: Path) -> dict | None:
-        try:
-            return json.loads((path / "index.json").read_text())
-        except (OSError, json.JSONDecodeError):
-            return None
-
-    def is_current(self, checksum: str) -> bool:
-        index = self._read_index(self.path)
-        return bool(index) and index.get("format") == CACHE_FORMAT and index.get("dataset_checksum") == checksum
-
-    def ensure(self, table=None, checksum: str | None = None) -> "InputCache":
-        """Build (if missing or stale) and open the cache. ``table`` / ``checksum``: the dataset's, if loaded."""
-        if checksum is None:
-            checksum = load_manifest(self.dataset_dir)["checksum"]
-        if not self.is_current(checksum):
-            if table is None:
-                table = load_pushes(self.dataset_dir)
-            self._build(table, checksum)
-        return self.open()
-
-    def open(self) -> "InputCache":
-        index = self._read_index(self.path)
-        if index is None:
-            raise DatasetError(f"{self.path}: no input cache here (call ensure() first)")
-        self.rgb = np.load(self.path / "rgb.npy", mmap_mode="r")  # (N, H, W, 3) uint8
-        self.depth = np.load(self.path / "depth.npy", mmap_mode="r")  # (N, H, W) uint16 mm
-        self.image_index = {p: i for i, p in enumerate(index["images"])}
-        return self
-
-    def _build(self, table, checksum: str) -> None:
-        import cv2
-
-        images = table.drop_duplicates("rgb_path")[["rgb_path", "depth_path", "image_height", "image_width"]]
-        images = images.sort_values("rgb_path").reset_index(drop=True)
-        h, w = self.size
-        self.root.mkdir(parents=True, exist_ok=True)
-        tmp = self.root / f".tmp-{h}x{w}-{os.getpid()}"
-        shutil.rmtree(tmp, ignore_errors=True)
-        tmp.mkdir()
-        try:
-            n = len(images)
-            arrays = {  # written in place by the decoding threads
-                "rgb_path": np.lib.format.open_memmap(tmp / "rgb.npy", mode="w+", dtype=np.uint8, shape=(n, h, w, 3)),
-                "depth_path": np.lib.format.open_memmap(tmp / "depth.npy", mode="w+", dtype=np.uint16, shape=(n, h, w)),
-            }
-            readers = {"rgb_path": (read_rgb, cv2.INTER_AREA), "depth_path": (read_depth, cv2.INTER_NEAREST)}
-
-            def one(i: int) -> None:
-                row = images.iloc[i]
-                src = (int(row.image_height), int(row.image_width))
-                for name, (reader, interp) in readers.items():
-                    path = self.dataset_dir / row[name]
-                    image = reader(path)
-                    if image.shape[:2] != src:
-                        raise DatasetError(
-                            f"{path}: image is {image.shape[1]}x{image.shape[0]} but the push table says "
-                            f"{src[1]}x{src[0]} (fields image_width, image_height)")
-                    arrays[name][i] = cv2.resize(image, (w, h), interpolation=interp)
-
-            with ThreadPoolExecutor(self.workers) as pool:
-                list(pool.map(one, range(n)))
-            for array in arrays.values():
-                array.flush()
-            arrays.clear()  # close the memmaps before the folder is renamed
-            index = {"format": CACHE_FORMAT, "dataset_checksum": checksum, "size": [h, w],
-                     "rgb_resize": "cv2.INTER_AREA", "depth_resize": "cv2.INTER_NEAREST", "depth_unit": "mm",
-                     "images": images["rgb_path"].tolist(), "depth_images": images["depth_path"].tolist()}
-            (tmp / "index.json").write_text(json.dumps(index, indent=1))
-            if self.path.exists():  # stale: move it aside, then swap in the new one
-                old = self.root / f".old-{h}x{w}-{os.getpid()}"
-                os.replace(self.path, old)
-                shutil.rmtree(old, ignore_errors=True)
-            try:
-                os.replace(tmp, self.path)
-            except OSError:  # another process put a cache in place meanwhile: keep it if it is current
-                if not self.is_current(checksum):
-                    raise
-        finally:
-            shutil.rmtree(tmp, ignore_errors=True)
 
 
 # --------------------------------------------------------------------------------------- one split
@@ -192,17 +48,14 @@ class InputCache:
 class PushSplit(torch.utils.data.Dataset):
     """The pushes of one split over a cache. Indexing a list of rows returns a whole raw batch at once.
 
-    A raw batch (dict of CPU tensors): ``rgb`` (B, H, W, 3) uint8, ``depth`` (B, H, W) int32 mm (only with
-    ``depth=True``), ``box`` (B, 4) float32 source pixels, ``impact`` (B, 2) float32 (u, v) source pixels,
-    ``azimuth`` / ``level`` / ``n_levels`` (B,) float32, ``src_hw`` (B, 2) int64, ``labels`` (B, 6) int64,
-    ``row`` (B,) int64: the row in :attr:`table`.
+    ``__getitems__(rows)``: ``rows`` a list of row numbers, or a (B, 2) array of (row, mirror) pairs as
+    :class:`EpochBatches` yields them; the raw batch is :func:`benchmark.inputs.batch.raw_batch`'s, with
+    ``labels`` and ``row`` (the row in :attr:`table`).
     """
 
-    def __init__(self, table, cache: InputCache, depth: bool, hflip_seed: int | None = None):
+    def __init__(self, table, cache: InputCache, depth: bool):
         self.table = table.reset_index(drop=True)
         self.cache, self.depth = cache, depth
-        # mirror augmentation (training only): None = off; else the seed of the per-sample coin flips
-        self.rng = None if hflip_seed is None else np.random.default_rng(hflip_seed)
         t = self.table
         missing = sorted(set(t["rgb_path"]) - set(cache.image_index))
         if missing:
@@ -222,108 +75,88 @@ class PushSplit(torch.utils.data.Dataset):
 
     def __getitems__(self, rows) -> dict[str, torch.Tensor]:
         rows = np.asarray(rows, dtype=np.int64)
+        mirror = None
+        if rows.ndim == 2:  # (row, mirror) pairs
+            rows, mirror = rows[:, 0], rows[:, 1].astype(bool)
         images = self.image[rows]
         order = np.argsort(images, kind="stable")  # memmap reads in file order
         rgb = np.empty((len(rows),) + self.cache.rgb.shape[1:], dtype=np.uint8)
         rgb[order] = self.cache.rgb[images[order]]
-        batch = {
-            "rgb": torch.from_numpy(rgb),
-            "box": torch.from_numpy(self.box[rows]),
-            "impact": torch.from_numpy(self.impact[rows]),
-            "azimuth": torch.from_numpy(self.azimuth[rows]),
-            "level": torch.from_numpy(self.level[rows]),
-            "n_levels": torch.from_numpy(self.n_levels[rows]),
-            "src_hw": torch.from_numpy(self.src_hw[rows]),
-            "labels": torch.from_numpy(self.labels[rows]),
-            "row": torch.from_numpy(rows),
-        }
+        depth = None
         if self.depth:
             depth = np.empty((len(rows),) + self.cache.depth.shape[1:], dtype=np.uint16)
             depth[order] = self.cache.depth[images[order]]
-            batch["depth"] = torch.from_numpy(depth.astype(np.int32))  # torch has no uint16 arithmetic
-        if self.rng is not None:
-            mirror_(batch, torch.from_numpy(self.rng.random(len(rows)) < 0.5))
-        return batch
+        return raw_batch(rgb, self.box[rows], self.impact[rows], self.azimuth[rows], self.level[rows],
+                         self.n_levels[rows], self.src_hw[rows], depth=depth, labels=self.labels[rows], rows=rows,
+                         mirror=mirror)
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
         return {k: v[0] for k, v in self.__getitems__([i]).items()}
-
-
-# direction class -> its mirror image under x -> -x: azimuth phi -> 180 - phi (0 right <-> 4 left, 2 away and
-# 6 toward stay), the same for the downward ring, down and stop stay
-MIRRORED_CLASS = np.array([(4 - k) % 8 for k in range(8)] + [8 + (4 - k) % 8 for k in range(8)] + [16, STOP])
-
-
-def mirror_(batch: dict[str, torch.Tensor], flip: torch.Tensor) -> None:
-    """Mirror the rows ``flip`` (B,) bool of a raw batch left-right, in place: the image (and depth), the box,
-    the impact pixel, the force azimuth (phi -> 180 - phi) and the labels (x -> -x).
-
-    The mirrored push is the same physics seen in a mirror: with a camera whose principal point is centred
-    (the procedural renderer's; SUN RGB-D's nearly) the image of the world reflected in the camera's x = 0
-    plane is the image flipped, and rigid-body physics under gravity along -z is symmetric under x -> -x.
-    """
-    if not bool(flip.any()):
-        return
-    width = batch["src_hw"][flip, 1].to(torch.float32)  # (F,) source widths
-    batch["rgb"][flip] = batch["rgb"][flip].flip(2)  # (F, H, W, 3) along W
-    if "depth" in batch:
-        batch["depth"][flip] = batch["depth"][flip].flip(2)
-    box = batch["box"][flip]
-    batch["box"][flip] = torch.stack([width - box[:, 2], box[:, 1], width - box[:, 0], box[:, 3]], dim=1)
-    batch["impact"][flip, 0] = width - 1 - batch["impact"][flip, 0]  # pixel u -> W - 1 - u
-    batch["azimuth"][flip] = torch.remainder(180.0 - batch["azimuth"][flip], 360.0)
-    batch["labels"][flip] = torch.from_numpy(MIRRORED_CLASS)[batch["labels"][flip]]
 
 
 def _keep_batch(batch):  # PushSplit.__getitems__ already returns the collated batch
     return batch
 
 
-# ------------------------------------------------------------------------------------ batch -> model input
+# ------------------------------------------------------------------------------------- batches of a split
 
 
-def force_sigma_source_px(src_hw: tuple[int, int], out_hw: tuple[int, int], min_out_px: float = 0.0) -> float:
-    """The force blob's sigma in source pixels: REFERENCE.md's 5 px, widened if asked so that it is at least
-    ``min_out_px`` output pixels along both axes (0: never widened)."""
-    scale = max(src_hw[0] / out_hw[0], src_hw[1] / out_hw[1])  # source px per output px, coarser axis
-    return max(FORCE_SIGMA_PX, min_out_px * scale)
+class EpochBatches(torch.utils.data.Sampler):
+    """The batches of one split, epoch by epoch: a batch sampler with a resumable position.
 
+    Training (``shuffle=True``): epoch e's order is ``default_rng([seed, e]).permutation(n)``, cut into
+    ``batch_size`` batches (the last, partial one dropped when there is more than one batch); with ``mirror``
+    each row also gets a coin flip from the same generator, and batches are (row, mirror) pairs. Evaluation
+    (``shuffle=False``): the rows in order, the last batch partial. With ``world_size`` > 1 process ``rank``
+    takes training batches ``rank, rank + world_size, ...`` (each process the same count) and evaluation rows
+    ``rank, rank + world_size, ...`` padded with the shard's last row to ``ceil(n / world_size)``.
 
-def make_model_inputs(raw: dict[str, torch.Tensor], depth: bool, force_sigma_min_px: float = 0.0) -> dict[str, torch.Tensor]:
-    """A raw batch (see :class:`PushSplit`) -> the model batch, on the raw batch's device, vectorised.
-
-    Returns ``image`` (B, 4|5, H, W), ``force_image`` (B, 3, H, W), and passes ``labels`` / ``row`` through.
-    Force images and masks are rendered per distinct source size in the batch (one group when all images
-    share a sensor). ``force_sigma_min_px``: the smallest blob sigma in *output* pixels (see
-    :func:`force_sigma_source_px`); 0 keeps REFERENCE.md's 5 source pixels at every input size.
+    Lightning calls :meth:`set_epoch` at each epoch start; :meth:`resume` makes the next pass over ``epoch``
+    skip its first ``done`` batches.
     """
-    rgb = raw["rgb"]  # (B, H, W, 3) uint8
-    device = rgb.device
-    b, h, w = rgb.shape[:3]
-    mean = torch.tensor(IMAGENET_MEAN, device=device).view(1, 3, 1, 1)
-    std = torch.tensor(IMAGENET_STD, device=device).view(1, 3, 1, 1)
-    x = (rgb.permute(0, 3, 1, 2).float() / 255.0 - mean) / std  # (B, 3, H, W)
-    mask = torch.empty(b, 1, h, w, device=device)
-    force = torch.empty(b, 3, h, w, device=device)
-    src_hw = raw["src_hw"]
-    sizes = torch.unique(src_hw, dim=0)
-    for size in sizes:
-        sel = (src_hw == size).all(dim=1) if len(sizes) > 1 else slice(None)
-        src = (int(size[0]), int(size[1]))
-        mask[sel] = box_masks_torch(raw["box"][sel], src, (h, w), device=device)
-        impact = raw["impact"][sel]
-        sigma = force_sigma_source_px(src, (h, w), force_sigma_min_px)
-        force[sel] = force_images_torch(impact[:, 0], impact[:, 1], raw["azimuth"][sel], raw["level"][sel],
-                                        raw["n_levels"][sel], src, (h, w), sigma_px=sigma, device=device)
-    channels = [x, mask]
-    if depth:
-        d = raw["depth"].float().div(1000.0).clamp(0.0, DEPTH_MAX_M) / DEPTH_MAX_M  # (B, H, W) in [0, 1]
-        channels.append(((d - DEPTH_CENTRE) / DEPTH_SCALE).unsqueeze(1))
-    out = {"image": torch.cat(channels, dim=1), "force_image": force}  # (B, C, H, W), (B, 3, H, W)
-    for key in ("labels", "row"):
-        if key in raw:
-            out[key] = raw[key]
-    return out
+
+    def __init__(self, n: int, batch_size: int, *, shuffle: bool, seed: int = 0, mirror: bool = False,
+                 rank: int = 0, world_size: int = 1):
+        self.n, self.batch_size, self.shuffle, self.seed, self.mirror = n, batch_size, shuffle, seed, mirror
+        self.rank, self.world_size = rank, world_size
+        self.epoch = 0
+        self._skip: tuple[int, int] | None = None  # (epoch, batches to skip) after a resume
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    def resume(self, epoch: int, done: int) -> None:
+        self.epoch = int(epoch)
+        self._skip = (int(epoch), int(done))
+
+    def _plan(self) -> list[np.ndarray]:
+        """This process's batches of the current epoch: (B,) rows, or (B, 2) (row, mirror) pairs."""
+        if not self.shuffle:
+            rows = np.arange(self.n)[self.rank::self.world_size]
+            per = math.ceil(self.n / self.world_size)
+            if len(rows) < per:
+                rows = np.concatenate([rows, np.full(per - len(rows), rows[-1] if len(rows) else 0)])
+            return [rows[i:i + self.batch_size] for i in range(0, len(rows), self.batch_size)]
+        rng = np.random.default_rng([self.seed, self.epoch])
+        order = rng.permutation(self.n)  # (n,)
+        items = np.stack([order, rng.random(self.n) < 0.5], axis=1).astype(np.int64) if self.mirror else order
+        count = self.n // self.batch_size if self.n > self.batch_size else 1  # the last partial batch dropped
+        batches = [items[i * self.batch_size:(i + 1) * self.batch_size] for i in range(count)]
+        return batches[self.rank::self.world_size][: max(1, count // self.world_size)]
+
+    def __len__(self) -> int:
+        return len(self._plan())
+
+    def __iter__(self):
+        skip = 0
+        if self._skip is not None and self._skip[0] == self.epoch:
+            skip = self._skip[1]
+        self._skip = None
+        for batch in self._plan()[skip:]:
+            yield batch.tolist() if batch.ndim == 1 else batch
+
+
+# ------------------------------------------------------------------------------------- class weights
 
 
 def class_weights(labels: np.ndarray, power: float = 1.0) -> np.ndarray:
@@ -356,31 +189,25 @@ def class_weights(labels: np.ndarray, power: float = 1.0) -> np.ndarray:
 # ------------------------------------------------------------------------------------- the data module
 
 
-@dataclass
-class InputConfig:
-    size: tuple[int, int] = (64, 64)  # model input (H, W) in pixels
-    depth: bool = False  # deliver the depth channel (the _depth models)
-    batch_size: int = 64  # training batch
-    eval_batch_size: int = 128  # validation / test batch (no gradients: larger is fine)
-    num_workers: int = 0  # loader processes; 0: in the training process (memmap reads are cheap)
-    force_sigma_min_px: float = 0.0  # widen the force blob to at least this sigma in input px (0: never)
-    hflip: bool = False  # mirror a random half of each training batch (see mirror_); the paper: no augmentation
-    train_limit: int | None = None  # use only the first N training pushes (overfitting tests)
-    seed: int = 0  # shuffling seed
-
-
 class ForSceneDataModule(pl.LightningDataModule):
-    """Splits, cache and batches of one dataset folder (system apart from model: no model knowledge here)."""
+    """Splits, cache and batches of one dataset folder (system apart from model: no model knowledge here).
 
-    def __init__(self, data_dir, config: InputConfig = InputConfig(), cache_root=None):
+    Its ``state_dict`` (saved in every checkpoint by Lightning) is the training position: ``epoch`` and
+    ``batches_done`` (training batches the loop has finished in that epoch); ``load_state_dict`` makes the next
+    training loader continue from there (see :class:`EpochBatches`).
+    """
+
+    def __init__(self, data_dir, config: InputConfig | None = None, cache_root=None):
         super().__init__()
         self.data_dir = Path(data_dir)
-        self.config = config
+        self.config = config if config is not None else InputConfig()
         self.cache_root = cache_root
         self.manifest: dict | None = None
         self.table = None
         self.splits: dict[str, PushSplit] = {}
         self.cache: InputCache | None = None
+        self.train_batches: EpochBatches | None = None  # the training loader's batch sampler, once made
+        self._resume: dict | None = None  # a loaded training position, applied to the next training loader
 
     # -- set-up
     def prepare_data(self) -> None:
@@ -401,8 +228,7 @@ class ForSceneDataModule(pl.LightningDataModule):
             if len(part) == 0:
                 raise DatasetError(f"{self.data_dir}: the {split} split has no pushes (a dataset this small "
                                    "cannot be trained and evaluated; build more scenes)")
-            hflip_seed = self.config.seed if split == "train" and self.config.hflip else None
-            self.splits[split] = PushSplit(part, self.cache, self.config.depth, hflip_seed)
+            self.splits[split] = PushSplit(part, self.cache, self.config.depth)
 
     @property
     def checksum(self) -> str:
@@ -414,24 +240,52 @@ class ForSceneDataModule(pl.LightningDataModule):
     def class_weights(self, power: float = 1.0) -> np.ndarray:
         return class_weights(self.train_labels(), power)
 
+    # -- the training position (checkpointed)
+    def state_dict(self) -> dict:
+        trainer = self._trainer_or_none()
+        if self.train_batches is None or trainer is None:
+            return {}
+        done = int(trainer.fit_loop.epoch_loop.batch_progress.current.processed)  # finished in this epoch
+        return {"epoch": self.train_batches.epoch, "batches_done": done}
+
+    def load_state_dict(self, state: dict) -> None:
+        self._resume = dict(state) if state else None
+
+    def _trainer_or_none(self):
+        try:
+            return self.trainer
+        except RuntimeError:  # not attached to a Trainer
+            return None
+
     # -- loaders
-    def _loader(self, split: str, shuffle: bool) -> torch.utils.data.DataLoader:
+    def _shard(self) -> tuple[int, int]:
+        trainer = self._trainer_or_none()
+        return (0, 1) if trainer is None else (int(trainer.global_rank), int(trainer.world_size))
+
+    def _loader(self, split: str, train: bool) -> torch.utils.data.DataLoader:
         c = self.config
-        generator = torch.Generator().manual_seed(c.seed) if shuffle else None
+        rank, world = self._shard()
+        batches = EpochBatches(len(self.splits[split]), c.batch_size if train else c.eval_batch_size, shuffle=train,
+                               seed=c.seed, mirror=train and c.hflip, rank=rank, world_size=world)
+        if train:
+            if self._resume:
+                batches.resume(self._resume["epoch"], self._resume["batches_done"])
+                self._resume = None
+            self.train_batches = batches
         return torch.utils.data.DataLoader(
-            self.splits[split], batch_size=c.batch_size if shuffle else c.eval_batch_size, shuffle=shuffle,
-            generator=generator, collate_fn=_keep_batch, num_workers=c.num_workers,
-            persistent_workers=c.num_workers > 0, drop_last=shuffle and len(self.splits[split]) > c.batch_size,
+            self.splits[split], batch_sampler=batches, collate_fn=_keep_batch, num_workers=c.num_workers,
+            persistent_workers=c.num_workers > 0,
+            generator=torch.Generator().manual_seed(c.seed),  # worker base seeds: never the global torch RNG
         )
 
     def train_dataloader(self):
-        return self._loader("train", shuffle=True)
+        return self._loader("train", train=True)
 
     def val_dataloader(self):
-        return self._loader("val", shuffle=False)
+        return self._loader("val", train=False)
 
     def test_dataloader(self):
-        return self._loader("test", shuffle=False)
+        return self._loader("test", train=False)
 
     def predict_dataloader(self):
         return self.test_dataloader()

@@ -1,7 +1,10 @@
 """The run config and its profiles.
 
-A run is described by one :class:`RunConfig`, resolved in this order (later wins), and saved with the run
-(MLflow params, ``config.yaml`` artifact, every checkpoint's hyper-parameters):
+A run is described by one :class:`RunConfig`, which holds the data module's :class:`InputConfig` as its
+``input`` field (as ``BuildConfig`` holds its physics, forces and labels configs). Its keys are flat:
+``input_size``, ``batch_size``, ``seed`` ... name fields of ``input`` (``INPUT_KEYS``), the others its own; the
+flat form (:meth:`RunConfig.to_dict`) is what is saved with the run (MLflow params, ``config.yaml`` artifact,
+every checkpoint's hyper-parameters). It is resolved in this order (later wins):
 
 1. the dataclass defaults below;
 2. the profile YAML (``configs/<profile>.yaml``, or a path): its ``defaults:`` mapping, then each entry of its
@@ -16,13 +19,14 @@ batch 128 / 96, 15k / 35k iterations, SGD with the learning rate going from 1e-2
 
 from __future__ import annotations
 
+import copy
 import fnmatch
 import math
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any
 
 from benchmark.errors import ConfigError
+from benchmark.inputs.config import FLAT_KEYS, InputConfig, as_size
 
 DEFAULT_PROFILE = "quick"
 
@@ -36,14 +40,13 @@ class RunConfig:
     pretrained: str = "none"  # image / force tower init: "none" | "imagenet" | path to a state dict
     data: str | None = None  # dataset folder; None: the default dataset (built on first use)
     default_scenes: int = 200  # scenes of the default procedural dataset when it is built on first use
-    seed: int = 0  # seeds python, numpy, torch and the loader's shuffling (lightning.seed_everything)
-    # -- inputs
-    input_size: Any = 64  # model input, px: an int (square) or [H, W]
-    batch_size: int = 64  # training batch
-    eval_batch_size: int = 256  # validation / test batch
-    num_workers: int = 0  # data loader processes (0: in process; the cache makes loading cheap)
-    force_sigma_min_px: float = 0.0  # force blob sigma at least this many input px (0: REFERENCE's 5 source px)
-    hflip: bool = False  # mirror augmentation of training pushes (image, box, point, azimuth, labels)
+    # -- inputs: the data module's own config; its flat keys (INPUT_KEYS, with their defaults here) are
+    #    seed: seeds python, numpy, torch (lightning.seed_everything), the shuffle and the mirror coin flips;
+    #    input_size: model input, px: an int (square) or [H, W]; batch_size: training batch; eval_batch_size:
+    #    validation / test batch; num_workers: loader processes (0: in process; the cache makes loading cheap);
+    #    force_sigma_min_px: force blob sigma at least this many input px (0: REFERENCE's 5 source px);
+    #    hflip: mirror augmentation of training pushes (image, box, point, azimuth, labels)
+    input: InputConfig = field(default_factory=lambda: InputConfig(size=64, batch_size=64, eval_batch_size=256))
     # -- optimisation
     max_steps: int = 600  # optimiser steps (the paper's iterations)
     optimizer: str = "sgd"  # "sgd" (momentum) | "adamw"
@@ -63,27 +66,55 @@ class RunConfig:
     threads: int | None = None  # torch intra-op threads; None: torch's default (one per core)
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        """The flat form (``input_size``, ``batch_size`` ... beside the other keys), in ``KEYS`` order: what
+        ``config.yaml``, checkpoints and MLflow params hold, and what :meth:`from_dict` reads back."""
+        return {key: copy.deepcopy(getattr(self, key)) for key in KEYS}
 
     @classmethod
-    def from_dict(cls, values: dict, source: str = "config") -> "RunConfig":
+    def from_dict(cls, values: dict, source: str = "config") -> RunConfig:
+        """A config from its flat form (``to_dict``); a nested ``input:`` mapping of InputConfig fields is
+        accepted too."""
         config = cls()
+        values = dict(values)
+        nested = values.pop("input", None)
+        if nested is not None:
+            if not isinstance(nested, dict):
+                raise ConfigError(f"{source}: input must be a mapping, got {nested!r}")
+            by_field = {f: k for k, f in INPUT_KEYS.items()}
+            unknown = sorted(set(nested) - set(by_field))
+            if unknown:
+                raise ConfigError(f"{source}: unknown input key(s) {unknown}; known: {', '.join(by_field)}")
+            values = {**{by_field[f]: v for f, v in nested.items()}, **values}
         apply_mapping(config, values, source)
         return config
 
     @property
     def size(self) -> tuple[int, int]:
-        from benchmark.inputs.datamodule import as_size
-
-        return as_size(self.input_size)
+        return as_size(self.input.size)
 
 
-_FIELDS = {f.name: f for f in fields(RunConfig)}
+def _input_property(name: str) -> property:
+    def get(self):
+        return getattr(self.input, name)
+
+    def set_(self, value):
+        setattr(self.input, name, value)
+
+    return property(get, set_, doc=f"``input.{name}`` (the flat run-config key)")
+
+
+INPUT_KEYS = {"seed": "seed", **FLAT_KEYS}  # flat run-config key -> InputConfig field
+for _key, _name in INPUT_KEYS.items():
+    setattr(RunConfig, _key, _input_property(_name))
+
+_OWN = [f.name for f in fields(RunConfig) if f.name != "input"]
+KEYS = [*_OWN[: _OWN.index("default_scenes") + 1], *INPUT_KEYS, *_OWN[_OWN.index("default_scenes") + 1:]]
+_DEFAULTS = {k: getattr(RunConfig(), k) for k in KEYS}  # the type of each flat key's value
 
 
 def _coerce(key: str, value, source: str):
     """``value`` checked against the field's default type (ints accepted for floats)."""
-    default = getattr(RunConfig(), key)
+    default = _DEFAULTS[key]
     if key == "input_size":
         ok = isinstance(value, int) or (isinstance(value, (list, tuple)) and len(value) == 2
                                          and all(isinstance(v, int) for v in value))
@@ -122,8 +153,8 @@ def apply_mapping(config: RunConfig, values: dict, source: str) -> RunConfig:
     if not isinstance(values, dict):
         raise ConfigError(f"{source}: expected a mapping of config keys, got {type(values).__name__}")
     for key, value in values.items():
-        if key not in _FIELDS:
-            raise ConfigError(f"{source}: unknown config key {key!r}; known keys: {', '.join(_FIELDS)}")
+        if key not in _DEFAULTS:
+            raise ConfigError(f"{source}: unknown config key {key!r}; known keys: {', '.join(KEYS)}")
         value = _coerce(key, value, source)
         if key == "model_kwargs":
             value = {**config.model_kwargs, **value}
@@ -154,7 +185,7 @@ def profile_path(profile: str) -> Path:
                       f"(in {folder}), or pass a YAML file")
 
 
-def parse_override(text: str) -> tuple[str, Any]:
+def parse_override(text: str) -> tuple[str, object]:
     """``KEY=VALUE`` (VALUE as YAML) -> (key, value); ``model_kwargs.NAME=VALUE`` -> ("model_kwargs", {...})."""
     import yaml
 

@@ -67,7 +67,14 @@ def predict_labels(logits: torch.Tensor) -> torch.Tensor:
 
 
 class SequenceRecipe(pl.LightningModule):
-    """The paper's recipe around any registered model: weighted cross entropy, SGD, greedy decoding."""
+    """The paper's recipe around any registered model: weighted cross entropy, SGD, greedy decoding.
+
+    Validation and test metrics are computed on the predictions of *all* processes (``self.all_gather``, then
+    one row each: the data module pads the evaluation shards with repeats), so they are the same on one GPU
+    or several. ``predict_step`` returns ``{"row", "pred"}`` per batch (``trainer.predict`` gives the test
+    predictions). Every checkpoint also holds the global random states (python, numpy, torch, CUDA), restored
+    on load, so a resumed run draws the same dropout masks as the uninterrupted one.
+    """
 
     def __init__(self, model: torch.nn.Module, config: RunConfig, class_weights):
         super().__init__()
@@ -77,9 +84,8 @@ class SequenceRecipe(pl.LightningModule):
         self.save_hyperparameters({"config": config.to_dict()})  # in every checkpoint: rebuilds the model
         self.register_buffer("class_weights", class_weights)
         self._outputs: dict[str, list] = {"val": [], "test": []}
-        self.test_rows: torch.Tensor | None = None  # (N,) rows of the test split, after a test run
-        self.test_predictions: torch.Tensor | None = None  # (N, 6)
         self.val_metrics: dict[str, float] = {}
+        self.test_metrics: dict[str, float] = {}
         if config.channels_last:
             self.model = self.model.to(memory_format=torch.channels_last)
 
@@ -91,14 +97,15 @@ class SequenceRecipe(pl.LightningModule):
 
     def training_step(self, batch, batch_idx):
         loss = weighted_sequence_loss(self(batch), batch["labels"], self.class_weights)
-        self.log("train/loss", loss, on_step=False, on_epoch=True, prog_bar=True, batch_size=len(batch["labels"]))
+        self.log("train/loss", loss, on_step=False, on_epoch=True, prog_bar=True, batch_size=len(batch["labels"]),
+                 sync_dist=True)
         return loss
 
     def _eval_step(self, batch, stage: str) -> None:
         logits = self(batch)
         loss = weighted_sequence_loss(logits, batch["labels"], self.class_weights)
-        self.log(f"{stage}/loss", loss, on_step=False, on_epoch=True, batch_size=len(batch["labels"]))
-        self._outputs[stage].append((batch["row"].cpu(), predict_labels(logits).cpu(), batch["labels"].cpu()))
+        self.log(f"{stage}/loss", loss, on_step=False, on_epoch=True, batch_size=len(batch["labels"]), sync_dist=True)
+        self._outputs[stage].append((batch["row"], predict_labels(logits), batch["labels"]))
 
     def validation_step(self, batch, batch_idx):
         self._eval_step(batch, "val")
@@ -106,24 +113,42 @@ class SequenceRecipe(pl.LightningModule):
     def test_step(self, batch, batch_idx):
         self._eval_step(batch, "test")
 
-    def _gather(self, stage: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def predict_step(self, batch, batch_idx, dataloader_idx: int = 0) -> dict[str, torch.Tensor]:
+        """Greedy labels of one batch: ``{"row": (B,) rows of the split, "pred": (B, 6) int64}`` on the CPU."""
+        return {"row": batch["row"].cpu(), "pred": predict_labels(self(batch)).cpu()}
+
+    def _gather(self, stage: str) -> tuple[torch.Tensor, torch.Tensor]:
+        """(predictions, labels) of the stage over every process, one per split row, in row order (CPU)."""
         rows, preds, labels = (torch.cat(x) for x in zip(*self._outputs[stage]))
         self._outputs[stage] = []
-        return rows, preds, labels
+        if self.trainer.world_size > 1:  # (world, n, ...) -> (world * n, ...): every process's rows
+            rows, preds, labels = (t.flatten(0, 1) for t in self.all_gather((rows, preds, labels)))
+        rows, first = unique_first(rows)
+        return preds[first].cpu(), labels[first].cpu()
 
-    def on_validation_epoch_end(self) -> None:
-        if not self._outputs["val"]:
-            return
+    def _epoch_metrics(self, stage: str) -> dict[str, float]:
         from benchmark.eval.metrics import evaluate
 
-        _, preds, labels = self._gather("val")
-        m = evaluate(labels.numpy(), preds.numpy(), n_boot=1)
-        self.val_metrics = {f"val/{k}": float(m[k]) for k in ("exact", "exact_moving", "knear_1", "edit_1")}
-        self.log_dict(self.val_metrics, prog_bar=False)
+        preds, labels = self._gather(stage)
+        m = evaluate(labels.numpy(), preds.numpy())
+        return {f"{stage}/{k}": float(m[k]) for k in ("exact", "exact_moving", "knear_1", "edit_1")}
+
+    def on_validation_epoch_end(self) -> None:
+        if self._outputs["val"]:
+            self.val_metrics = self._epoch_metrics("val")
+            self.log_dict(self.val_metrics, prog_bar=False)  # the same on every process: no sync needed
 
     def on_test_epoch_end(self) -> None:
         if self._outputs["test"]:
-            self.test_rows, self.test_predictions, _ = self._gather("test")
+            self.test_metrics = self._epoch_metrics("test")
+            self.log_dict(self.test_metrics)
+
+    def on_save_checkpoint(self, checkpoint: dict) -> None:
+        checkpoint["rng_states"] = rng_states()
+
+    def on_load_checkpoint(self, checkpoint: dict) -> None:
+        if "rng_states" in checkpoint:
+            set_rng_states(checkpoint["rng_states"])
 
     def configure_optimizers(self):
         c = self.config
@@ -134,6 +159,41 @@ class SequenceRecipe(pl.LightningModule):
         ratio, steps = c.lr_final / c.lr, max(1, c.max_steps)
         sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: ratio ** (min(s, steps) / steps))
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step", "frequency": 1}}
+
+
+def unique_first(rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Sorted distinct values of ``rows`` (N,) and the index of the first occurrence of each."""
+    values, inverse = torch.unique(rows, sorted=True, return_inverse=True)
+    positions = torch.arange(len(rows), device=rows.device)
+    first = torch.full((len(values),), len(rows), dtype=torch.long, device=rows.device)
+    return values, first.scatter_reduce(0, inverse, positions, reduce="amin")
+
+
+def rng_states() -> dict:
+    """The global random states a training step draws from (python, numpy, torch CPU, every CUDA device)."""
+    import random
+
+    import numpy as np
+
+    kind, key, pos, has_gauss, gauss = np.random.get_state()
+    states = {"python": random.getstate(), "numpy": [kind, key.tolist(), pos, has_gauss, gauss],
+              "torch": torch.get_rng_state()}
+    if torch.cuda.is_available():
+        states["cuda"] = torch.cuda.get_rng_state_all()
+    return states
+
+
+def set_rng_states(states: dict) -> None:
+    import random
+
+    import numpy as np
+
+    random.setstate(states["python"])
+    kind, key, pos, has_gauss, gauss = states["numpy"]
+    np.random.set_state((kind, np.asarray(key, dtype=np.uint32), pos, has_gauss, gauss))
+    torch.set_rng_state(states["torch"])
+    if "cuda" in states and torch.cuda.is_available() and len(states["cuda"]) == torch.cuda.device_count():
+        torch.cuda.set_rng_state_all(states["cuda"])
 
 
 def make_recipe(config: RunConfig, class_weights, pretrained: str | None = None) -> SequenceRecipe:
@@ -150,10 +210,14 @@ def set_determinism(seed: int, threads: int | None = None) -> None:
 def build_trainer(config: RunConfig, run_dir: Path | None, callbacks=(), progress: bool = True, **overrides):
     """A Lightning Trainer for ``config``: max_steps, last / best checkpoints under ``run_dir/checkpoints``,
     deterministic algorithms (warn-only: some CUDA kernels have none), no Lightning logger (MLflow is
-    driven by ``benchmark.tracking``)."""
+    driven by ``benchmark.tracking``). ``progress``: Lightning's bar on a terminal, plain lines in a log
+    (``benchmark.train.progress``). The data module shards its own batches (``use_distributed_sampler`` off)."""
     from pytorch_lightning.callbacks import ModelCheckpoint
 
-    cbs = list(callbacks)
+    from benchmark.train.progress import progress_callbacks
+
+    bar, progress_cbs = progress_callbacks(progress)
+    cbs = [*progress_cbs, *callbacks]
     if run_dir is not None:
         ckpt_dir = Path(run_dir) / "checkpoints"
         cbs.append(ModelCheckpoint(dirpath=ckpt_dir, filename="last", every_n_train_steps=config.checkpoint_every_n_steps,
@@ -163,9 +227,10 @@ def build_trainer(config: RunConfig, run_dir: Path | None, callbacks=(), progres
     kwargs = dict(
         max_steps=config.max_steps, max_epochs=-1, accelerator=config.accelerator, devices=1,
         precision=config.precision, deterministic="warn", logger=False, callbacks=cbs,
-        enable_checkpointing=run_dir is not None, enable_progress_bar=progress, enable_model_summary=False,
+        enable_checkpointing=run_dir is not None, enable_progress_bar=bar, enable_model_summary=False,
         check_val_every_n_epoch=config.val_every_n_epochs, num_sanity_val_steps=0,
         gradient_clip_val=config.gradient_clip, default_root_dir=str(run_dir) if run_dir else None,
+        use_distributed_sampler=False,
     )
     kwargs.update(overrides)
     return pl.Trainer(**kwargs)

@@ -3,32 +3,33 @@
 Order of work: resolve the dataset (the default one is built on first use) -> start (or reopen, with
 ``--resume``) the MLflow run and its folder ``runs/<run_id>/`` -> seed everything -> build the input cache,
 the model and the recipe -> fit to ``max_steps`` (``last.ckpt`` every ``checkpoint_every_n_steps``,
-``best.ckpt`` by validation exact accuracy) -> test the best checkpoint (the last one if no validation ran)
+``best.ckpt`` by validation exact accuracy) -> predict the test split with the best checkpoint (the last one if no validation ran; ``trainer.predict``)
 -> evaluate against the most-frequent-sequence baseline -> log metrics, predictions and figures.
 
 A killed run (its MLflow status stays RUNNING, or FAILED / KILLED after an exception or Ctrl-C) is continued
 by the same command with ``--resume``: the newest unfinished run of the same model, profile, seed and
 dataset is reopened, its saved config is used (the command line's is ignored), and Lightning restores the
-optimiser, scheduler and loop state from ``last.ckpt``, so it ends at the same total step count.
+optimiser, scheduler and loop state from ``last.ckpt``, the data module its training position (epoch and
+batches done, so a mid-epoch kill continues with the same batches and mirror flips) and the recipe the global
+random states: it ends with the same weights, metrics and predictions as an uninterrupted run.
 """
 
 from __future__ import annotations
 
-import json
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
-from benchmark.errors import CheckpointError
 from benchmark.data.format import load_manifest
+from benchmark.errors import CheckpointError
+from benchmark.eval.predictions import SUMMARY_KEYS
+from benchmark.files.atomic import write_json, write_text
 from benchmark.train.config import RunConfig, config_yaml, flat_params
 
 DEFAULT_DATA = Path("data") / "forscene-procedural"  # relative to the current directory
 FIG6_SAMPLES = 12  # test samples in the Figure 6 grid
-SUMMARY_KEYS = ("exact", "exact_moving", "exact_ci_low", "exact_ci_high", "knear_1", "knear_2", "knear_3",
-                "knear_4", "edit_1", "edit_2", "edit_3", "edit_4", "edit_5")
 
 
 @dataclass
@@ -71,6 +72,7 @@ def quiet_backends() -> None:
     warnings.filterwarnings("ignore", message=".*LeafSpec.*")  # a deprecation inside Lightning itself
     warnings.filterwarnings("ignore", message=".*does not have many workers.*")  # num_workers=0 is our choice
     warnings.filterwarnings("ignore", message=".*Checkpoint directory .* exists and is not empty.*")  # --resume
+    warnings.filterwarnings("ignore", message=".*custom batch sampler `EpochBatches`.*")  # it returns every row
 
 
 def ensure_dataset(config: RunConfig, progress: bool = True) -> Path:
@@ -185,21 +187,18 @@ def _train_and_test(config, tracker, run_id, run_dir, data, manifest, resume_ckp
     import torch
 
     from benchmark.eval.metrics import evaluate, most_frequent_sequence_baseline
-    from benchmark.inputs.datamodule import ForSceneDataModule, InputConfig
+    from benchmark.inputs.datamodule import ForSceneDataModule
     from benchmark.train.recipe import build_trainer, make_recipe, needs_depth, set_determinism
 
     run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "config.yaml").write_text(config_yaml(config))
+    write_text(run_dir / "config.yaml", config_yaml(config))
     if resume_ckpt is None:
         tracker.log_params(flat_params(config))
         tracker.set_tags(_provenance_tags(config, manifest, data, run_dir))
         tracker.log_artifact(run_dir / "config.yaml")
 
     set_determinism(config.seed, config.threads)
-    dm = ForSceneDataModule(data, InputConfig(size=config.size, depth=needs_depth(config.model),
-                                              batch_size=config.batch_size, eval_batch_size=config.eval_batch_size,
-                                              num_workers=config.num_workers, seed=config.seed,
-                                              force_sigma_min_px=config.force_sigma_min_px, hflip=config.hflip))
+    dm = ForSceneDataModule(data, replace(config.input, depth=needs_depth(config.model)))  # depth: the model's contract
     dm.prepare_data()
     dm.setup("fit")
     weights = dm.class_weights(config.class_weight_power)
@@ -215,16 +214,16 @@ def _train_and_test(config, tracker, run_id, run_dir, data, manifest, resume_ckp
     best = ckpt_dir / "best.ckpt"
     if not best.is_file():  # no validation ran (max_steps under one validation period): the last weights
         trainer.save_checkpoint(best, weights_only=True)
-    trainer.test(recipe, datamodule=dm, ckpt_path=str(best), verbose=False)
+    batches = trainer.predict(recipe, datamodule=dm, ckpt_path=str(best))  # [{"row", "pred"}] per batch
+    rows = torch.cat([b["row"] for b in batches])
+    preds = torch.cat([b["pred"] for b in batches])[torch.argsort(rows)].numpy()  # (N, 6) in test-table order
 
     test = dm.splits["test"]
-    order = torch.argsort(recipe.test_rows)
-    preds = recipe.test_predictions[order].numpy()  # (N, 6) in test-table order
     truth = test.labels
     categories = test.table["category"].to_numpy()
-    metrics = evaluate(truth, preds, categories, seed=config.seed)
+    metrics = evaluate(truth, preds, categories)
     baseline_preds = most_frequent_sequence_baseline(dm.train_labels(), len(truth))
-    baseline = evaluate(truth, baseline_preds, categories, seed=config.seed)
+    baseline = evaluate(truth, baseline_preds, categories)
 
     artifacts = _write_outputs(run_dir, config, dm, test, preds, metrics, baseline, best)
     tracker.log_metrics({f"test/{k}": v for k, v in metrics.items()}, step=global_step)
@@ -240,27 +239,14 @@ def _train_and_test(config, tracker, run_id, run_dir, data, manifest, resume_ckp
 
 def _write_outputs(run_dir: Path, config, dm, test, preds, metrics, baseline, best) -> list[tuple[Path, str]]:
     """Predictions table, metrics JSON and figures in the run folder; (path, artifact folder) pairs."""
-    import pandas as pd
-
-    from benchmark.data.format import LABEL_COLUMNS
     from benchmark.eval.figures import Sample, pick_samples, relaxed_curves, sample_grid
-    from benchmark.inputs.datamodule import read_rgb
+    from benchmark.eval.predictions import write_predictions
+    from benchmark.files.images import read_rgb
 
-    out = []
-    table = pd.DataFrame({"push_id": test.table["push_id"].to_numpy(), "category": test.table["category"].to_numpy()})
-    for t in range(preds.shape[1]):
-        table[f"pred_{t}"] = preds[:, t].astype(np.int8)
-    for t, col in enumerate(LABEL_COLUMNS):
-        table[col] = test.labels[:, t].astype(np.int8)
-    pred_path = run_dir / "predictions" / "test_predictions.parquet"
-    pred_path.parent.mkdir(parents=True, exist_ok=True)
-    table.to_parquet(pred_path, index=False)
-    out.append((pred_path, "predictions"))
-
-    metrics_path = run_dir / "metrics" / "test_metrics.json"
-    metrics_path.parent.mkdir(parents=True, exist_ok=True)
-    metrics_path.write_text(json.dumps({"model": metrics, "most_frequent_baseline": baseline}, indent=1))
-    out.append((metrics_path, "metrics"))
+    pred_path = write_predictions(run_dir / "predictions" / "test_predictions.parquet", test.table, preds)
+    metrics_path = write_json(run_dir / "metrics" / "test_metrics.json",
+                              {"model": metrics, "most_frequent_baseline": baseline})
+    out = [(pred_path, "predictions"), (metrics_path, "metrics")]
 
     fig_dir = run_dir / "figures"
     fig5a, fig5b = relaxed_curves({config.model: metrics, "most frequent sequence": baseline}, fig_dir)
@@ -275,4 +261,3 @@ def _write_outputs(run_dir: Path, config, dm, test, preds, metrics, baseline, be
     fig6 = sample_grid(samples, fig_dir / "fig6_samples.png")
     out += [(fig5a, "figures"), (fig5b, "figures"), (fig6, "figures"), (best, "checkpoints")]
     return out
-

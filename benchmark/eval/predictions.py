@@ -1,0 +1,119 @@
+"""Predictions files: read, match to a dataset's test split, write, and score (``forscene-bench evaluate``).
+
+Format, for methods written outside this framework: CSV (``.csv``) or Parquet (``.parquet`` / ``.pq``), one row
+per *test* push of the dataset, columns ``push_id`` (the dataset's ids, ``pushes.parquet``) and ``pred_0`` ..
+``pred_5`` (integer class indices 0-17, 17 = stop; labels after the first stop are ignored). Other columns are
+ignored. Every test push must appear exactly once; ``runs/<run_id>/predictions/test_predictions.parquet``
+(:func:`write_predictions`) has this format.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from benchmark.errors import PredictionsError
+
+PRED_COLUMNS = [f"pred_{t}" for t in range(6)]
+SUMMARY_KEYS = ("exact", "exact_moving", "exact_ci_low", "exact_ci_high", "knear_1", "knear_2", "knear_3",
+                "knear_4", "edit_1", "edit_2", "edit_3", "edit_4", "edit_5")  # the printed summary, in order
+
+
+def read_predictions(path):
+    """A predictions file as a pandas DataFrame with push_id and pred_0..pred_5 (PredictionsError otherwise)."""
+    import pandas as pd
+
+    path = Path(path)
+    if not path.is_file():
+        raise PredictionsError(f"{path}: predictions file not found")
+    suffix = path.suffix.lower()
+    try:
+        if suffix == ".csv":
+            df = pd.read_csv(path)
+        elif suffix in (".parquet", ".pq"):
+            df = pd.read_parquet(path)
+        else:
+            raise PredictionsError(f"{path}: unknown predictions format {suffix!r}; use .csv or .parquet")
+    except PredictionsError:
+        raise
+    except Exception as e:
+        raise PredictionsError(f"{path}: unreadable predictions file ({e})") from None
+    missing = [c for c in ["push_id", *PRED_COLUMNS] if c not in df.columns]
+    if missing:
+        raise PredictionsError(f"{path}: missing columns {missing}; expected push_id, {', '.join(PRED_COLUMNS)}")
+    dup = df["push_id"][df["push_id"].duplicated()]
+    if len(dup):
+        raise PredictionsError(f"{path}: {len(dup)} duplicated push ids, e.g. {list(dup.head(3))}")
+    return df
+
+
+def match_predictions(df, test_table, path) -> np.ndarray:
+    """(N, 6) int64 predictions in the order of ``test_table``; PredictionsError on missing or extra ids."""
+    ids = test_table["push_id"].astype(str)
+    given = df["push_id"].astype(str)
+    missing = ids[~ids.isin(set(given))]
+    extra = given[~given.isin(set(ids))]
+    problems = []
+    if len(missing):
+        problems.append(f"{len(missing)} test push ids missing, e.g. {list(missing.head(3))}")
+    if len(extra):
+        problems.append(f"{len(extra)} ids that are not test pushes of this dataset, e.g. {list(extra.head(3))}")
+    if problems:
+        raise PredictionsError(f"{path}: " + "; ".join(problems) + f" (the test split has {len(ids)} pushes)")
+    arr = df.set_index(given)[PRED_COLUMNS].loc[ids.to_numpy()].to_numpy()
+    if not np.issubdtype(arr.dtype, np.integer):
+        if np.issubdtype(arr.dtype, np.floating) and np.isfinite(arr).all() and (arr == np.round(arr)).all():
+            arr = arr.astype(np.int64)
+        else:
+            raise PredictionsError(f"{path}: columns pred_0..pred_5 must hold integer class indices 0..17")
+    return arr.astype(np.int64)
+
+
+def write_predictions(path, test_table, preds: np.ndarray) -> Path:
+    """The predictions file of a run: push_id, category, pred_0..5 and the true label_0..5, atomically."""
+    import pandas as pd
+
+    from benchmark.data.format import LABEL_COLUMNS, labels_of
+    from benchmark.files.atomic import atomic_path
+
+    table = pd.DataFrame({"push_id": test_table["push_id"].to_numpy(), "category": test_table["category"].to_numpy()})
+    for t, col in enumerate(PRED_COLUMNS):
+        table[col] = preds[:, t].astype(np.int8)
+    truth = labels_of(test_table)
+    for t, col in enumerate(LABEL_COLUMNS):
+        table[col] = truth[:, t].astype(np.int8)
+    with atomic_path(path) as tmp:
+        table.to_parquet(tmp, index=False)
+    return Path(path)
+
+
+def score_predictions(data_dir, path) -> dict[str, dict]:
+    """Metrics of a predictions file on the dataset's test split, beside the most-frequent-sequence baseline
+    (when the dataset has a training split): ``{"predictions": metrics, "most-frequent": metrics}``."""
+    from benchmark.data.format import labels_of, load_pushes
+    from benchmark.eval.metrics import evaluate, most_frequent_sequence_baseline
+
+    table = load_pushes(data_dir)
+    test = table[table["split"] == "test"].reset_index(drop=True)
+    train = table[table["split"] == "train"]
+    preds = match_predictions(read_predictions(path), test, path)
+    truth = labels_of(test)
+    try:
+        metrics = evaluate(truth, preds, test["category"].to_numpy())
+    except ValueError as e:
+        raise PredictionsError(f"{path}: {e}") from None
+    scores = {"predictions": metrics}
+    if len(train):
+        scores["most-frequent"] = evaluate(truth, most_frequent_sequence_baseline(labels_of(train), len(test)))
+    return scores
+
+
+def summary_table(scores: dict[str, dict]):
+    """The summary metrics (%) of each named metrics dict side by side, a pandas DataFrame (rounded to 0.01)."""
+    import pandas as pd
+
+    first = next(iter(scores.values()))
+    out = pd.DataFrame({name: [100.0 * m[k] for k in SUMMARY_KEYS] for name, m in scores.items()}, index=SUMMARY_KEYS)
+    out.index.name = f"test (%), n={first['n']}"
+    return out.round(2)
