@@ -144,6 +144,17 @@ def bench_build(scenes: int, workers: int) -> dict:
     return {"scenes": scenes, "workers": workers, "pushes": pushes, "wall_s": wall, "scenes_per_s": scenes / wall}
 
 
+def bench_generate(n: int = 50) -> dict:
+    """Procedural scene generation alone (no rendering): seconds per scene (moved here from tests/)."""
+    from benchmark.scenes.procedural import generate_scene
+
+    generate_scene("warm", np.random.default_rng(0))
+    t = time.perf_counter()
+    for i in range(n):
+        generate_scene(f"t{i}", np.random.default_rng(i))
+    return {"scenes": n, "s_per_scene": (time.perf_counter() - t) / n}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scenes", type=int, default=200)
@@ -154,6 +165,8 @@ def main() -> None:
     ap.add_argument("--out", default="bench_out")
     args = ap.parse_args()
     config = BuildConfig(seed=0)
+    gen = bench_generate()
+    print(f"generation: {gen['s_per_scene'] * 1000:.1f} ms per procedural scene (target < 10 ms)")
     sim = bench_simulation(args.sim_scenes, args.rounds, config)
     print(f"simulation: {sim['ours_pushes_per_s']:.1f} pushes/s per worker vs raw pybullet "
           f"{sim['raw_pushes_per_s']:.1f} (overhead {sim['overhead']:+.1%}, target <= +30%; "
@@ -171,7 +184,7 @@ def main() -> None:
     print(f"build:      {build['scenes']} scenes ({build['pushes']} pushes) in {build['wall_s']:.1f} s with "
           f"{build['workers']} workers (target < 120 s)")
     phases["paper_scale_minutes"] = paper_min
-    result = {"simulation": sim, "rendering": ren, "phases": phases, "build": build, "versions": package_versions()}
+    result = {"generation": gen, "simulation": sim, "rendering": ren, "phases": phases, "build": build, "versions": package_versions()}
     out = Path(args.out)
     out.mkdir(exist_ok=True)
     (out / "bench_data.json").write_text(json.dumps(result, indent=1))

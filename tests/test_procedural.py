@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import time
 
 import numpy as np
 import pytest
@@ -244,20 +243,8 @@ def test_figure2_cases_all_occur(scenes):
     assert cases["touching"] >= len(scenes) // 2 and cases["free"] >= len(scenes) // 4, cases
 
 
-def test_generation_is_fast():
-    rng = np.random.default_rng(0)
-    generate_scene("warm", rng)
-    t = time.perf_counter()
-    n = 50
-    for i in range(n):
-        generate_scene(f"t{i}", np.random.default_rng(i))
-    per_scene = (time.perf_counter() - t) / n
-    assert per_scene < 0.010, f"{per_scene * 1e3:.1f} ms per scene"
-
-
 def test_visible_pushable_objects():
     """At least ~4 pushable objects visible (some pixels in the instance mask) in a typical scene."""
-    pytest.importorskip("pybullet")
     from benchmark.sim.render import Renderer
 
     counts = []

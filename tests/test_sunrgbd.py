@@ -19,7 +19,7 @@ from benchmark.labels.forces import ForceConfig, sample_pushes
 from benchmark.scenes.geometry import ray_box
 from benchmark.scenes.model import Box
 from benchmark.scenes.sunrgbd import SkipScene, SunRgbdSource, SupportConfig, apply_support, box_from_polygon, box_instances, decode_depth, encode_depth, export_scene, find_scene_folders, load_images, normalise_split_path, read_scene, read_split_file
-from benchmark.errors import SunRgbdError
+from benchmark.errors import DatasetError, SunRgbdError
 
 FIXTURES = Path(__file__).resolve().parents[2] / "shared" / "fixtures" / "sunrgbd"
 SCENE_REL = Path("kv1") / "b3dodata" / "img_0063"
@@ -509,6 +509,34 @@ def test_build_dataset_from_a_sunrgbd_root(tmp_path, procedural_root):
     assert (shard / "rgb.jpg").read_bytes() == (SCENE / "image" / "img_0063.jpg").read_bytes()  # the real JPEG
     back = load_scene(shard / "scene.json")
     assert back.source == "sunrgbd" and {o.category for o in back.objects} >= {"projector", "switch"}
+
+
+@needs_fixture
+def test_a_build_with_several_workers_equals_one_worker(tmp_path, procedural_root):
+    from benchmark.data.build import BuildConfig, build_dataset
+    from benchmark.data.verify import verify_dataset
+
+    root = tmp_path / "SUNRGBD"
+    _copy_scene(root)
+    _, _, folders = procedural_root
+    for f in folders:
+        shutil.copytree(f, root / "procedural" / f.name)
+    one = build_dataset(SunRgbdSource(root, split_file=SPLIT), tmp_path / "one", BuildConfig(seed=0), workers=1,
+                        progress=False)
+    two = build_dataset(SunRgbdSource(root, split_file=SPLIT), tmp_path / "two", BuildConfig(seed=0), workers=2,
+                        progress=False)
+    assert one["counts"]["scenes"] == 3 and one["counts"]["pushes"] > 0
+    assert two["checksum"] == one["checksum"] and two["scene_ids"] == one["scene_ids"]
+    assert verify_dataset(tmp_path / "two", full=True)["checksum"] == one["checksum"]
+
+
+def test_the_build_refuses_a_source_with_other_walls_than_its_physics(tmp_path, procedural_root):
+    from benchmark.data.build import BuildConfig, build_dataset
+
+    _, _, folders = procedural_root
+    source = SunRgbdSource(folders[0].parent, wall_thickness=0.2)
+    with pytest.raises(DatasetError, match="wall_thickness"):
+        build_dataset(source, tmp_path / "ds", BuildConfig(seed=0), workers=1, progress=False)
 
 
 def test_cli_export_and_errors(tmp_path, capsys):
