@@ -2,7 +2,7 @@
 
 Also times a plain pure-Python loop computing the per-sequence metrics (exact, exact_moving, k-nearest,
 edit distance, per length, per category) in the same run, and reports the speedup. The loop does *not*
-compute the bootstrap interval, while the timed evaluator does (n_boot = 1000): the speedup is conservative.
+compute the exact binomial interval, while the timed evaluator does: the speedup is conservative.
 
     .venv/bin/python speed/bench_evaluator.py [--n 35000] [--repeats 5] [--seed 0]
 
@@ -129,7 +129,7 @@ def main(argv: list[str] | None = None) -> dict:
     times = []
     for _ in range(args.repeats):
         start = time.perf_counter()
-        metrics = evaluate(truth, pred, categories)  # all metrics, bootstrap included
+        metrics = evaluate(truth, pred, categories)  # all metrics, the exact interval included
         times.append(time.perf_counter() - start)
     seconds = min(times)
 
@@ -140,7 +140,7 @@ def main(argv: list[str] | None = None) -> dict:
 
     print(f"evaluator: {args.n} sequences, all metrics: {seconds:.4f} s (best of {args.repeats}); "
           f"{seconds / TARGET_S:.3f} of the {TARGET_S:.0f} s target")
-    print(f"pure-Python loop (no bootstrap): {baseline_s:.3f} s; speedup {baseline_s / seconds:.1f}x")
+    print(f"pure-Python loop (no interval): {baseline_s:.3f} s; speedup {baseline_s / seconds:.1f}x")
     print(f"exact {metrics['exact']:.4f} [{metrics['exact_ci_low']:.4f}, {metrics['exact_ci_high']:.4f}], "
           f"edit_1 {metrics['edit_1']:.4f}, knear_4 {metrics['knear_4']:.4f}")
     summary = {

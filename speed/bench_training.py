@@ -6,7 +6,8 @@
 2. Data module vs model: samples/s of the training loader plus the on-device assembly of force images and
    masks (``ForSceneDataModule.on_after_batch_transfer``) against the samples/s the model trains at.
    Target: >= 3x.
-3. ``--paper-throughput`` (CUDA only): training images/s of every registered model at the paper profile's
+3. numpy force images and masks of 128 pushes at 64 px: ms per batch. Target: < 50 ms.
+4. ``--paper-throughput`` (CUDA only): training images/s of every registered model at the paper profile's
    input size and batch, with bf16 autocast and channels-last, on synthetic batches.
 
     .venv/bin/python speed/bench_training.py [--data DIR] [--model resnet_depth] [--profile quick]
@@ -21,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
+from dataclasses import replace
 import sys
 import time
 from pathlib import Path
@@ -32,12 +34,13 @@ except ImportError:  # run from a plain checkout
 
 import torch
 
-from benchmark.inputs.datamodule import ForSceneDataModule, InputConfig
+from benchmark.inputs.datamodule import ForSceneDataModule
 from benchmark.train.config import resolve_config
 from benchmark.train.recipe import build_trainer, make_recipe, needs_depth, set_determinism, weighted_sequence_loss
 
 LIGHTNING_TARGET = 0.95
 DATA_TARGET = 3.0
+FORCE_IMAGE_MS = 50.0  # numpy force images + masks of 128 pushes at 64 px (a few ms in practice)
 
 
 def default_dataset() -> Path:
@@ -111,6 +114,26 @@ def data_throughput(dm, n_batches: int) -> float:
     return n / (time.perf_counter() - t0)
 
 
+def force_image_ms(n: int = 128, size=(64, 64), repeats: int = 5) -> float:
+    """Milliseconds per batch of numpy force images and masks (n pushes from a 427x561 source) (was a test)."""
+    import numpy as np
+
+    from benchmark.inputs import force_image as fi
+
+    src = (427, 561)
+    rng = np.random.default_rng(2)
+    u, v = rng.integers(0, src[1], n), rng.integers(0, src[0], n)
+    az, lev = rng.uniform(0, 360, n), rng.integers(1, 4, n)
+    x0, y0 = rng.uniform(0, 400, n), rng.uniform(0, 300, n)
+    boxes = np.stack([x0, y0, x0 + 100, y0 + 100], axis=1)
+    fi.force_images(u, v, az, lev, 3, src, size)  # warm up
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        fi.force_images(u, v, az, lev, 3, src, size)
+        fi.box_masks(boxes, src, size)
+    return 1000 * (time.perf_counter() - t0) / repeats
+
+
 def paper_throughput(steps: int = 10) -> list[dict]:
     """Training images/s of every model at the paper profile's settings, bf16 autocast + channels-last (CUDA)."""
     import numpy as np
@@ -162,8 +185,7 @@ def main(argv=None) -> int:
     config = resolve_config(args.model, args.profile, {"threads": args.threads})
     depth = needs_depth(config.model)
     set_determinism(0, config.threads)
-    dm = ForSceneDataModule(data, InputConfig(size=config.size, depth=depth, batch_size=config.batch_size,
-                                              seed=0, force_sigma_min_px=config.force_sigma_min_px))
+    dm = ForSceneDataModule(data, replace(config.input, depth=depth, seed=0))
     dm.prepare_data()
     dm.setup("fit")
     weights = dm.class_weights(config.class_weight_power)
@@ -199,6 +221,7 @@ def main(argv=None) -> int:
         "lightning_over_bare": round(light / bare, 3), "data_samples_per_s": round(data_rate, 1),
         "data_over_model": round(data_rate / light, 1),
         "lightning_ok": light / bare >= LIGHTNING_TARGET, "data_ok": data_rate / light >= DATA_TARGET,
+        "force_image_ms_per_128": round(force_image_ms(), 2), "force_image_ok": force_image_ms() < FORCE_IMAGE_MS,
     }
     if args.paper_throughput:
         summary["paper_throughput"] = paper_throughput() if torch.cuda.is_available() else "no CUDA device"
@@ -209,6 +232,7 @@ def main(argv=None) -> int:
     print(f"{'Lightning / bare':<34}{light / bare:>14.3f}   >= {LIGHTNING_TARGET}")
     print(f"{'data module, samples/s':<34}{data_rate:>14.1f}")
     print(f"{'data module / model':<34}{data_rate / light:>14.1f}   >= {DATA_TARGET}")
+    print(f"{'numpy force images, ms / 128':<34}{summary['force_image_ms_per_128']:>14.2f}   < {FORCE_IMAGE_MS}")
     if isinstance(summary.get("paper_throughput"), list):
         for row in summary["paper_throughput"]:
             print(f"paper profile {row['model']:<14} {row['images_per_s']:>10.1f} images/s ({row['gpu']})")

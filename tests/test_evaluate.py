@@ -15,7 +15,7 @@ from benchmark.eval.metrics import (
     KNEAR_KS,
     LENGTHS,
     Evaluator,
-    bootstrap_interval,
+    binomial_interval,
     edit_distance,
     evaluate,
     knear_rank_table,
@@ -193,43 +193,34 @@ def test_edit_k_shares():
 
 
 # ----------------------------------------------------------------------------------------------------------
-# bootstrap interval
+# exact binomial interval
 # ----------------------------------------------------------------------------------------------------------
 
 
-def test_bootstrap_contains_estimate_and_is_deterministic():
+def test_exact_interval_is_clopper_pearson():
+    # Clopper-Pearson from its definition: Beta quantiles (scipy.stats.beta), not binomtest
+    from scipy.stats import beta
+
     rng = np.random.default_rng(3)
     truth = rng.integers(0, 18, size=(500, 6))
     pred = np.where(rng.random((500, 1)) < 0.3, truth, rng.integers(0, 18, size=(500, 6)))
-    a = evaluate(truth, pred, seed=7)
-    b = evaluate(truth, pred, seed=7)
-    c = evaluate(truth, pred, seed=8)
-    assert a["exact_ci_low"] <= a["exact"] <= a["exact_ci_high"]
-    assert a["exact_ci_low"] < a["exact_ci_high"]
-    assert (a["exact_ci_low"], a["exact_ci_high"]) == (b["exact_ci_low"], b["exact_ci_high"])
-    assert (a["exact_ci_low"], a["exact_ci_high"]) != (c["exact_ci_low"], c["exact_ci_high"])
-    assert same(Evaluator(seed=7).eval(truth, pred), a)
+    m = evaluate(truth, pred)
+    k, n = round(m["exact"] * 500), 500
+    assert m["exact_ci_low"] == pytest.approx(beta.ppf(0.025, k, n - k + 1), abs=1e-9)
+    assert m["exact_ci_high"] == pytest.approx(beta.ppf(0.975, k + 1, n - k), abs=1e-9)
+    assert m["exact_ci_low"] < m["exact"] < m["exact_ci_high"]
+    assert same(Evaluator().eval(truth, pred), m)
 
 
-def test_bootstrap_matches_row_resampling():
-    # The binomial draw is the same distribution as resampling rows; compare with explicit resampling.
-    rng = np.random.default_rng(0)
-    correct = rng.random(2000) < 0.3
-    low, high = bootstrap_interval(correct, n_boot=4000, seed=1)
-    idx = np.random.default_rng(2).integers(0, correct.size, size=(4000, correct.size))
-    ref_low, ref_high = np.quantile(correct[idx].mean(axis=1), [0.025, 0.975])
-    assert low == pytest.approx(ref_low, abs=0.004) and high == pytest.approx(ref_high, abs=0.004)
-    # Normal approximation: half-width ~ 1.96 * sqrt(p (1 - p) / n) = 0.020.
-    assert (high - low) / 2 == pytest.approx(1.96 * math.sqrt(0.3 * 0.7 / 2000), abs=0.003)
-
-
-def test_bootstrap_degenerate_and_bad_arguments():
-    assert bootstrap_interval(np.ones(10, dtype=bool)) == (1.0, 1.0)
-    assert bootstrap_interval(np.zeros(10, dtype=bool)) == (0.0, 0.0)
-    with pytest.raises(ValueError, match="n_boot"):
-        bootstrap_interval(np.ones(3, dtype=bool), n_boot=0)
-    with pytest.raises(ValueError, match="seed"):
-        Evaluator(seed=None)
+def test_exact_interval_at_zero_and_all_right_has_width():
+    # hand-worked: k = n gives [(alpha / 2) ** (1 / n), 1]; k = 0 gives [0, 1 - (alpha / 2) ** (1 / n)]
+    assert binomial_interval(np.ones(10, dtype=bool)) == pytest.approx((0.025 ** 0.1, 1.0))
+    assert binomial_interval(np.zeros(10, dtype=bool)) == pytest.approx((0.0, 1 - 0.025 ** 0.1))
+    low, high = binomial_interval(np.ones(10, dtype=bool), confidence=0.5)
+    assert low == pytest.approx(0.25 ** 0.1) and high == 1.0
+    assert all(math.isnan(x) for x in binomial_interval(np.zeros(0, dtype=bool)))
+    with pytest.raises(ValueError, match="confidence"):
+        Evaluator(confidence=1.5)
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -321,7 +312,8 @@ def test_bad_categories():
 
 
 def test_torch_tensors_accepted():
-    torch = pytest.importorskip("torch")
+    import torch
+
     truth = np.array([seq(1, 2), seq()])
     pred = np.array([seq(1, 2), seq(3)])
     m = evaluate(torch.as_tensor(truth), torch.as_tensor(pred))

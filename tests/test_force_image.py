@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
-import time
+import colorsys
 
+import cv2
 import numpy as np
 import pytest
+import torch
 
 from benchmark.inputs import force_image as fi
 
@@ -29,6 +31,21 @@ def test_wheel_primaries():
     rgb = fi.wheel_colour([0, 120, 240, 60], [1, 1, 1, 1])
     np.testing.assert_allclose(rgb, [[1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 0]], atol=1e-6)
     np.testing.assert_allclose(fi.wheel_colour([77.0], [0.0]), [[1, 1, 1]])  # no magnitude: white
+
+
+def test_wheel_and_its_torch_twin_agree_with_colorsys():
+    rng = np.random.default_rng(4)
+    azimuth, sat = rng.uniform(-720, 720, 200), rng.uniform(0, 1, 200)
+    want = np.array([colorsys.hsv_to_rgb((a % 360) / 360, s, 1.0) for a, s in zip(azimuth, sat)])
+    np.testing.assert_allclose(fi.wheel_colour(azimuth, sat), want, atol=1e-6)
+    got = fi.wheel_colour_torch(torch.tensor(azimuth, dtype=torch.float32), torch.tensor(sat, dtype=torch.float32))
+    np.testing.assert_allclose(got.numpy(), want, atol=1e-5)
+    hue, s, v = fi.rgb_to_hsv(want)
+    back = np.array([colorsys.rgb_to_hsv(*c) for c in want])
+    np.testing.assert_allclose(s, back[:, 1], atol=1e-9)
+    np.testing.assert_allclose(v, back[:, 2], atol=1e-9)
+    d = (hue - back[:, 0] * 360 + 180) % 360 - 180
+    np.testing.assert_allclose(d[back[:, 1] > 1e-6], 0, atol=1e-6)
 
 
 def test_sigma_is_five_source_pixels():
@@ -70,7 +87,6 @@ def test_blob_sits_at_the_impact_pixel_after_resizing(out):
 
 
 def test_torch_twin_matches_numpy():
-    torch = pytest.importorskip("torch")
     rng = np.random.default_rng(1)
     u, v = rng.integers(0, SRC[1], 8), rng.integers(0, SRC[0], 8)
     az, lev = rng.uniform(0, 360, 8), rng.integers(1, 4, 8)
@@ -100,7 +116,6 @@ def test_mask_is_one_inside_and_zero_far_outside():
 
 
 def test_mask_matches_opencv_blur_of_the_binary_box():
-    cv2 = pytest.importorskip("cv2")
     binary = np.zeros(SRC, np.float32)
     binary[80:250, 100:300] = 1.0
     sigma = fi.MASK_SIGMA_PX
@@ -110,18 +125,16 @@ def test_mask_matches_opencv_blur_of_the_binary_box():
     assert np.abs(ours - ref).max() < 0.02  # sampled vs continuous kernel: close, not equal
 
 
-def test_batch_of_128_at_64px_is_fast():
-    rng = np.random.default_rng(2)
-    n = 128
-    u, v = rng.integers(0, SRC[1], n), rng.integers(0, SRC[0], n)
-    az, lev = rng.uniform(0, 360, n), rng.integers(1, 4, n)
-    x0, y0 = rng.uniform(0, 400, n), rng.uniform(0, 300, n)
-    boxes = np.stack([x0, y0, x0 + 100, y0 + 100], axis=1)
-    fi.force_images(u, v, az, lev, 3, SRC, (64, 64))  # warm up
-    start = time.perf_counter()
-    for _ in range(5):
-        img = fi.force_images(u, v, az, lev, 3, SRC, (64, 64))
-        mask = fi.box_masks(boxes, SRC, (64, 64))
-    per_batch = (time.perf_counter() - start) / 5
-    assert img.shape == (n, 3, 64, 64) and mask.shape == (n, 1, 64, 64)
-    assert per_batch < 0.05  # a few ms in practice; generous for a loaded CI machine
+def test_mask_is_the_integral_of_the_gaussian_over_the_box():
+    # one output pixel at a time by numerical integration (scipy quad) of the 1-D Gaussian over the box's extent
+    from scipy.integrate import quad
+    from scipy.stats import norm
+
+    box = [[30.0, 12.0, 70.0, 40.0]]
+    m = fi.box_masks(box, (60, 100))[0, 0]
+    sigma = fi.MASK_SIGMA_PX
+    for y, x in [(26, 50), (12, 30), (5, 80), (45, 71)]:
+        cy, cx = y + 0.5, x + 0.5
+        wx = quad(lambda t: norm.pdf(t, cx, sigma), 30, 70)[0]
+        wy = quad(lambda t: norm.pdf(t, cy, sigma), 12, 40)[0]
+        assert m[y, x] == pytest.approx(wx * wy, abs=1e-6)

@@ -34,6 +34,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.special import erf
 
 FORCE_SIGMA_PX = 5.0  # force blob standard deviation, px at source resolution (paper: "5 pixels")
 MASK_SIGMA_PX = 10.0  # mask blur standard deviation, px at source resolution (our choice; paper silent)
@@ -43,29 +44,24 @@ MASK_SIGMA_PX = 10.0  # mask blur standard deviation, px at source resolution (o
 
 
 def wheel_colour(azimuth_deg, saturation) -> np.ndarray:
-    """RGB at value 1 of the colour wheel, ``(N, 3)`` float32: hue = azimuth (degrees), given saturation."""
-    h = np.mod(np.asarray(azimuth_deg, dtype=np.float64), 360.0) / 60.0  # (N,) hue sector position, [0, 6)
-    s = np.clip(np.asarray(saturation, dtype=np.float64), 0.0, 1.0)
-    # standard HSV -> RGB with V = 1: channel n takes 1 - s * clip(min(k, 4 - k), 0, 1), k = (n + h) mod 6
-    n = np.array([5.0, 3.0, 1.0])  # R, G, B
-    k = np.mod(n[None, :] + h[..., None], 6.0)  # (N, 3)
-    rgb = 1.0 - s[..., None] * np.clip(np.minimum(k, 4.0 - k), 0.0, 1.0)
-    return rgb.astype(np.float32)
+    """RGB at value 1 of the colour wheel, ``(N, 3)`` float32: hue = azimuth (degrees), given saturation
+    (``matplotlib.colors.hsv_to_rgb``)."""
+    from matplotlib.colors import hsv_to_rgb
+
+    hue = np.mod(np.atleast_1d(np.asarray(azimuth_deg, dtype=np.float64)), 360.0) / 360.0  # (N,) in [0, 1)
+    sat = np.clip(np.atleast_1d(np.asarray(saturation, dtype=np.float64)), 0.0, 1.0)
+    hue, sat = np.broadcast_arrays(hue, sat)
+    hsv = np.stack([hue, sat, np.ones_like(hue)], axis=-1)  # (N, 3)
+    return hsv_to_rgb(hsv).astype(np.float32)
 
 
 def rgb_to_hsv(rgb) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Inverse of the colour wheel: ``rgb`` (..., 3) in [0, 1] -> (hue degrees in [0, 360), saturation, value)."""
-    rgb = np.asarray(rgb, dtype=np.float64)
-    r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
-    mx, mn = rgb.max(axis=-1), rgb.min(axis=-1)
-    chroma = mx - mn
-    safe = np.where(chroma > 0, chroma, 1.0)
-    hue = np.where(
-        mx == r, np.mod((g - b) / safe, 6.0), np.where(mx == g, (b - r) / safe + 2.0, (r - g) / safe + 4.0)
-    )
-    hue = np.where(chroma > 0, hue * 60.0, 0.0)  # grey has no hue: report 0
-    sat = np.where(mx > 0, chroma / np.where(mx > 0, mx, 1.0), 0.0)
-    return np.mod(hue, 360.0), sat, mx
+    """Inverse of the colour wheel: ``rgb`` (..., 3) in [0, 1] -> (hue degrees in [0, 360), saturation, value)
+    (``matplotlib.colors.rgb_to_hsv``; grey has hue 0)."""
+    from matplotlib.colors import rgb_to_hsv as mpl_rgb_to_hsv
+
+    hsv = mpl_rgb_to_hsv(np.clip(np.asarray(rgb, dtype=np.float64), 0.0, 1.0))
+    return np.mod(hsv[..., 0] * 360.0, 360.0), hsv[..., 1], hsv[..., 2]
 
 
 def azimuth_from_colour(rgb) -> np.ndarray:
@@ -106,25 +102,13 @@ def force_images(
     return colour[:, :, None, None] * blob[:, None, :, :]  # (N, 3, h, w)
 
 
-# Abramowitz & Stegun 7.1.26: |error| < 1.5e-7, plenty for float32 images (numpy has no erf of its own)
-_AS_P = 0.3275911
-_AS_A = (0.254829592, -0.284496736, 1.421413741, -1.453152027, 1.061405429)
-
-
-def _erf(x: np.ndarray) -> np.ndarray:
-    ax = np.abs(x)
-    t = 1.0 / (1.0 + _AS_P * ax)
-    poly = t * (_AS_A[0] + t * (_AS_A[1] + t * (_AS_A[2] + t * (_AS_A[3] + t * _AS_A[4]))))
-    return np.sign(x) * (1.0 - poly * np.exp(-ax * ax))
-
-
 def _blurred_interval(centres: np.ndarray, lo: np.ndarray, hi: np.ndarray, sigma: float) -> np.ndarray:
     """The indicator of [lo, hi) convolved with N(0, sigma^2), sampled at ``centres``: (N, n)."""
     c, lo, hi = centres[None, :], lo[:, None], hi[:, None]
     if sigma <= 0:
         return ((c >= lo) & (c < hi)).astype(np.float64)
     z = 1.0 / (sigma * math.sqrt(2.0))
-    return 0.5 * (_erf((c - lo) * z) - _erf((c - hi) * z))
+    return 0.5 * (erf((c - lo) * z) - erf((c - hi) * z))
 
 
 def box_masks(boxes_xyxy, src_size, out_size=None, blur_sigma_px: float = MASK_SIGMA_PX) -> np.ndarray:
@@ -153,7 +137,9 @@ def _tbatch(device, *values):
 
 
 def wheel_colour_torch(azimuth_deg, saturation):
-    """Torch twin of :func:`wheel_colour`: ``(N, 3)`` float32 on the inputs' device."""
+    """Torch twin of :func:`wheel_colour`: ``(N, 3)`` float32 on the inputs' device (the standard HSV -> RGB at
+    value 1: channel n is ``1 - s * clip(min(k, 4 - k), 0, 1)`` with ``k = (n + hue / 60) mod 6``, n = 5, 3, 1
+    for R, G, B; tests check it against matplotlib's)."""
     import torch
 
     h = torch.remainder(azimuth_deg, 360.0) / 60.0

@@ -73,6 +73,7 @@ def quiet_backends() -> None:
     warnings.filterwarnings("ignore", message=".*does not have many workers.*")  # num_workers=0 is our choice
     warnings.filterwarnings("ignore", message=".*Checkpoint directory .* exists and is not empty.*")  # --resume
     warnings.filterwarnings("ignore", message=".*custom batch sampler `EpochBatches`.*")  # it returns every row
+    warnings.filterwarnings("ignore", message=".*your dataloader is not resumable.*")  # the data module resumes it
 
 
 def ensure_dataset(config: RunConfig, progress: bool = True) -> Path:
