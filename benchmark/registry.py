@@ -1,4 +1,5 @@
-"""The model registry (timm-style): registering a model is the only step.
+"""The model registry (timm-style): registering a model is all it takes to appear in ``forscene-bench models``,
+``forscene-bench run --model`` and the smoke tests parametrised over ``list_models()``.
 
     @register_model("alexnet", description="...", input_contract=("rgb", "mask", "force_image"))
     def alexnet(**kwargs) -> nn.Module: ...
@@ -16,7 +17,7 @@ method installed with such an entry point appears in ``forscene-bench models`` a
 The contract every registered model keeps (plain ``nn.Module``; loss, optimiser and metrics live elsewhere):
 
 * ``forward(batch) -> logits (B, T, NUM_CLASSES)``, T = SEQUENCE_LENGTH, unrolled without teacher forcing;
-* ``forward_features(batch) -> (B, D)``: the joint embedding (the paper's I), used by nearest neighbour;
+* ``forward_features(batch) -> (B, D)``: the joint embedding (the paper's I);
 * ``predict(batch) -> (B, T) int64`` labels, greedy, every position after the first stop is stop.
 
 ``batch`` is a dict of tensors: ``"image"`` (B, C, H, W) float, the input contract's image inputs stacked in

@@ -7,7 +7,7 @@ beside its database file; any other URI (a tracking server) keeps the server's a
 
 Every run of ``forscene-bench run`` holds (experiment ``forscene-bench``):
 
-* params: the resolved :class:`benchmark.train.recipe.RunConfig`, flattened (``model_kwargs.hidden`` ...);
+* params: the resolved :class:`benchmark.train.config.RunConfig`, flattened (``model_kwargs.hidden`` ...);
 * tags: ``dataset.checksum``, ``dataset.format_version``, ``dataset.path``, ``package.version``,
   ``git.commit`` (``None`` outside a git checkout), ``seed``, ``hardware`` (+ ``hardware.*`` details),
   ``forscene.model``, ``forscene.profile``, ``forscene.run_dir``;
