@@ -227,3 +227,59 @@ def test_training_split_mirrors_only_when_asked(tiny_dataset):
     assert ((labels == truth) | (labels == mirrored)).all(axis=1).all()
     changed = ~(truth == mirrored).all(axis=1)
     assert 0 < ((labels != truth).any(axis=1) & changed).sum() < changed.sum()  # about half flipped
+
+
+# ----------------------------------------------------------------------------------- mixed image sizes
+
+
+@pytest.fixture(scope="module")
+def mixed_sizes_dataset(tmp_path_factory):
+    """A 2-scene procedural dataset whose scenes were rendered at different sizes (640x480 and 400x300)."""
+    from dataclasses import replace
+
+    from benchmark.data.build import BuildConfig, build_dataset
+    from benchmark.scenes.sources import ProceduralSource
+
+    class MixedSizes(ProceduralSource):
+        name = "procedural-mixed-sizes"
+        sizes = ((640, 480), (400, 300))  # (width, height) by scene index
+
+        def load(self, scene_id, rng):
+            index = int(scene_id.rsplit("-", 1)[1])
+            width, height = self.sizes[index % 2]
+            self.config = replace(self.config, width=width, height=height)
+            self._renderer = None  # a renderer per image size
+            return super().load(scene_id, rng)
+
+        def params(self):
+            return {**super().params(), "sizes": self.sizes}
+
+    out = tmp_path_factory.mktemp("mixed") / "forscene-mixed"
+    build_dataset(MixedSizes(scenes=2), out, BuildConfig(seed=3), workers=1, progress=False)
+    return out
+
+
+def test_a_batch_mixing_image_sizes_scales_each_row_by_its_own_size(mixed_sizes_dataset):
+    from benchmark.inputs.datamodule import PushSplit
+
+    table = load_pushes(mixed_sizes_dataset)
+    sizes = table[["image_height", "image_width"]].drop_duplicates().to_numpy()
+    assert sorted(map(tuple, sizes)) == [(300, 400), (480, 640)]
+    out = (48, 64)
+    cache = InputCache(mixed_sizes_dataset, out).ensure()
+    split = PushSplit(table, cache, depth=True)
+    rows = np.concatenate([np.flatnonzero(table.image_width.to_numpy() == w)[:4] for w in (640, 400)])
+    np.random.default_rng(0).shuffle(rows)  # sizes interleaved in the batch
+    batch = make_model_inputs(split.__getitems__(rows.tolist()), depth=True)
+    for i, r in enumerate(table.iloc[rows].itertuples()):
+        src = (r.image_height, r.image_width)
+        force = force_images(r.impact_u, r.impact_v, r.azimuth_deg, r.level, r.n_levels, src, out)[0]
+        mask = box_masks([[r.box_x0, r.box_y0, r.box_x1, r.box_y1]], src, out)[0]
+        np.testing.assert_allclose(batch["force_image"][i].numpy(), force, atol=1e-5)
+        np.testing.assert_allclose(batch["image"][i, 3:4].numpy(), mask, atol=1e-5)
+        other = (300, 400) if src == (480, 640) else (480, 640)  # the other size would place them elsewhere
+        assert np.abs(box_masks([[r.box_x0, r.box_y0, r.box_x1, r.box_y1]], other, out)[0] - mask).max() > 0.1
+        rgb = cv2.cvtColor(cv2.imread(str(mixed_sizes_dataset / r.rgb_path)), cv2.COLOR_BGR2RGB)
+        assert rgb.shape[:2] == src
+        want = (cv2.resize(rgb, out[::-1], interpolation=cv2.INTER_AREA) / 255.0 - IMAGENET_MEAN) / IMAGENET_STD
+        np.testing.assert_allclose(batch["image"][i, :3].permute(1, 2, 0).numpy(), want, atol=1e-5)

@@ -166,3 +166,25 @@ def test_overfits_32_training_pushes(tiny_dataset):
         preds = recipe.model.predict(batch)
     exact = (preds == batch["labels"]).all(dim=1).float().mean().item()
     assert exact >= 0.9, f"exact accuracy on the 32 training pushes after {steps} steps: {exact:.2f}"
+
+
+def test_run_config_holds_its_input_config_and_round_trips():
+    import yaml
+
+    from benchmark.train.config import config_yaml
+
+    c = resolve_config("alexnet_depth", "quick", {"seed": 4}, ["input_size=[48, 80]", "batch_size=12", "hflip=false"])
+    assert isinstance(c.input, InputConfig)
+    assert (c.input.size, c.input.batch_size, c.input.hflip, c.input.seed) == ([48, 80], 12, False, 4)
+    assert (c.input_size, c.batch_size, c.seed, c.size) == ([48, 80], 12, 4, (48, 80))  # the flat names
+    saved = yaml.safe_load(config_yaml(c))  # config.yaml of a run, and a checkpoint's hyper-parameters
+    assert list(saved)[:10] == ["profile", "model", "model_kwargs", "pretrained", "data", "default_scenes", "seed",
+                                "input_size", "batch_size", "eval_batch_size"]
+    assert "input" not in saved and saved["input_size"] == [48, 80] and saved["batch_size"] == 12
+    again = RunConfig.from_dict(saved)
+    assert again == c and again.to_dict() == c.to_dict() and config_yaml(again) == config_yaml(c)
+    assert flat_params(again) == flat_params(c) and flat_params(c)["input_size"] == "[48, 80]"
+    nested = RunConfig.from_dict({"model": "alexnet", "input": {"size": 32, "batch_size": 3}})
+    assert (nested.input_size, nested.batch_size) == (32, 3)
+    with pytest.raises(ConfigError, match="unknown input key"):
+        RunConfig.from_dict({"input": {"sizes": 3}})
