@@ -1,5 +1,7 @@
 """Pictures of pushes, like the paper's Figure 1: the image, the object's box, the force arrow at the impact
-pixel (coloured as in the force image), the motion drawn as chained arrows, and the force image beside it."""
+pixel, the motion drawn as chained arrows, and the force image beside it. Colours are the push drawings' one
+convention (``benchmark.eval.figures``: force arrow in the force image's colour, true motion green, predicted
+orange, box yellow)."""
 
 from __future__ import annotations
 
@@ -7,12 +9,11 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmark.eval.figures import BOX_COLOUR, PRED_COLOUR, TRUE_COLOUR, force_colour
 from benchmark.labels.directions import DIRECTIONS, STOP, describe
 
 STEP_METRES = 0.15  # length in the world of one drawn motion step
 FORCE_ARROW_METRES = 0.35  # length in the world of the drawn force arrow
-TRUE_COLOUR = (40, 220, 40)  # RGB
-PRED_COLOUR = (230, 40, 40)
 
 
 def _bgr(rgb):
@@ -44,12 +45,10 @@ def draw_push(rgb: np.ndarray, camera, row, true_labels, pred_labels=None, objec
     """The image (H, W, 3 uint8 RGB) with box, force arrow and motion drawn; returns a new RGB image."""
     import cv2
 
-    from benchmark.inputs.force_image import wheel_colour
-
     canvas = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR)
     x0, y0, x1, y1 = (int(round(row[k])) for k in ("box_x0", "box_y0", "box_x1", "box_y1"))
-    cv2.rectangle(canvas, (x0, y0), (x1, y1), (0, 230, 255), 2, cv2.LINE_AA)
-    colour = (wheel_colour([row["azimuth_deg"]], [row["level"] / row["n_levels"]])[0] * 255).astype(int)
+    cv2.rectangle(canvas, (x0, y0), (x1, y1), _bgr(BOX_COLOUR), 2, cv2.LINE_AA)
+    colour = force_colour(row["azimuth_deg"], row["level"], row["n_levels"])
     point = np.array([row["impact_x"], row["impact_y"], row["impact_z"]])
     force = np.array([row["force_x"], row["force_y"], row["force_z"]])
     tip = point + FORCE_ARROW_METRES * force / max(np.linalg.norm(force), 1e-9)
@@ -80,9 +79,8 @@ def force_image_of(row) -> np.ndarray:
 
 def show_sample(dataset_dir, sample: str, out) -> Path:
     """Write the Figure-1-style picture of one push (by push_id or row number) to ``out``."""
-    import cv2
-
     from benchmark.errors import UserError
+    from benchmark.files.images import read_rgb, write_png
     from benchmark.data.format import LABEL_COLUMNS, load_pushes
     from benchmark.scenes.model import load_scene
 
@@ -95,18 +93,8 @@ def show_sample(dataset_dir, sample: str, out) -> Path:
     else:
         raise UserError(f"--sample {sample!r}: not a push_id nor a row number below {len(table)} in {dataset_dir}")
     scene = load_scene(dataset_dir / "scenes" / row["scene_id"] / "scene.json")
-    rgb_path = dataset_dir / row["rgb_path"]
-    bgr = cv2.imread(str(rgb_path), cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise UserError(f"{rgb_path}: unreadable image")
-    rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    rgb = read_rgb(dataset_dir / row["rgb_path"], error=UserError)
     obj = scene.object(int(row["object_id"]))
     picture = draw_push(rgb, scene.camera, row, row[LABEL_COLUMNS].to_numpy(int), object_centre=obj.box.center)
     panel = np.concatenate([picture, np.full((picture.shape[0], 8, 3), 255, np.uint8), force_image_of(row)], axis=1)
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.stem}.tmp{out.suffix}")
-    if not cv2.imwrite(str(tmp), cv2.cvtColor(panel, cv2.COLOR_RGB2BGR)):
-        raise UserError(f"{out}: could not write the picture")
-    tmp.replace(out)
-    return out
+    return write_png(out, panel)

@@ -4,12 +4,12 @@
 Drawing conventions (schematic, no camera model is used):
 
 * force arrow: from the impact pixel along the force's azimuth phi drawn as image direction
-  (cos phi, -sin phi), i.e. world +x to the right and +y (away from the camera) upwards; its colour gives the
-  magnitude as in the paper's Figure 6: blue, yellow, red for level 1, 2, 3 of 3 (other level counts
-  interpolate along the same ramp); the query box in white;
+  (cos phi, -sin phi), i.e. world +x to the right and +y (away from the camera) upwards, in the force's colour
+  (:func:`force_colour`: the force image's colour wheel, hue = azimuth, saturation = level / n_levels; the one
+  colour convention of every push drawing, ``benchmark.data.show`` too); the query box in ``BOX_COLOUR``;
 * motion: each step's unit direction (``benchmark.labels.directions.DIRECTIONS``) chained from the origin, seen
-  in an oblique view (x right, z up, y receding up-right at 30 degrees); predicted solid orange, true dashed
-  green; the step that stops is a red dot (as in the paper's Figure 6).
+  in an oblique view (x right, z up, y receding up-right at 30 degrees); predicted solid ``PRED_COLOUR``, true
+  dashed ``TRUE_COLOUR``; the step that stops is a red dot (as in the paper's Figure 6).
 """
 
 from __future__ import annotations
@@ -24,7 +24,9 @@ from benchmark.labels.directions import CLASS_NAMES, DIRECTIONS, STOP, describe
 from benchmark.eval.metrics import EDIT_KS, KNEAR_KS
 
 _OBLIQUE = (0.5 * math.cos(math.radians(30)), 0.5 * math.sin(math.radians(30)))  # receding-axis projection
-_LEVEL_RAMP = ((0.12, 0.35, 1.0), (1.0, 0.85, 0.1), (0.95, 0.1, 0.1))  # blue, yellow, red
+TRUE_COLOUR = (40, 220, 40)  # RGB of true motion, every push drawing
+PRED_COLOUR = (255, 140, 0)  # RGB of predicted motion
+BOX_COLOUR = (255, 230, 0)  # RGB of the query object's box
 
 
 def _plt():
@@ -36,13 +38,17 @@ def _plt():
     return plt
 
 
-def level_colour(level: float, n_levels: float) -> tuple[float, float, float]:
-    """Blue -> yellow -> red along ``(level - 1) / (n_levels - 1)``."""
-    x = 0.0 if n_levels <= 1 else float(np.clip((level - 1) / (n_levels - 1), 0.0, 1.0))
-    i = min(int(x * 2), 1)
-    f = x * 2 - i
-    a, b = np.asarray(_LEVEL_RAMP[i]), np.asarray(_LEVEL_RAMP[i + 1])
-    return tuple(float(c) for c in (1 - f) * a + f * b)
+def force_colour(azimuth_deg: float, level: float, n_levels: float) -> tuple[int, int, int]:
+    """RGB (0-255) of a force arrow: the force image's colour wheel at its peak (hue = azimuth, saturation =
+    level / n_levels)."""
+    from benchmark.inputs.force_image import wheel_colour
+
+    rgb = wheel_colour([azimuth_deg], [level / max(n_levels, 1)])[0]
+    return tuple(int(round(255 * c)) for c in rgb)
+
+
+def _unit(rgb) -> tuple[float, ...]:
+    return tuple(c / 255.0 for c in rgb)
 
 
 def motion_path(labels) -> np.ndarray:
@@ -117,12 +123,13 @@ def _draw_image(ax, s: Sample) -> None:
     h, w = s.rgb.shape[:2]
     ax.imshow(s.rgb)
     x0, y0, x1, y1 = s.box
-    ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, edgecolor="white", linewidth=1.2))
+    ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, edgecolor=_unit(BOX_COLOUR), linewidth=1.2))
     length = 0.15 * max(h, w) * (0.6 + 0.4 * s.level / max(s.n_levels, 1))
     phi = math.radians(s.azimuth_deg)
     dx, dy = length * math.cos(phi), -length * math.sin(phi)
     ax.add_patch(FancyArrow(s.point[0] - dx, s.point[1] - dy, dx, dy, width=0.012 * max(h, w),
-                            length_includes_head=True, color=level_colour(s.level, s.n_levels)))
+                            length_includes_head=True, facecolor=_unit(force_colour(s.azimuth_deg, s.level, s.n_levels)),
+                            edgecolor="black", linewidth=0.8))
     ax.plot([s.point[0]], [s.point[1]], "o", color="black", markersize=3)
     ax.set_xlim(0, w)
     ax.set_ylim(h, 0)
@@ -131,7 +138,7 @@ def _draw_image(ax, s: Sample) -> None:
 
 def _draw_motion(ax, predicted, truth=None) -> None:
     extent = 1.0
-    for labels, style, colour, name in ((truth, "--", "tab:green", "true"), (predicted, "-", "tab:orange", "pred")):
+    for labels, style, colour, name in ((truth, "--", _unit(TRUE_COLOUR), "true"), (predicted, "-", _unit(PRED_COLOUR), "pred")):
         if labels is None:
             continue
         xy = _project(motion_path(labels))
@@ -179,12 +186,12 @@ def sample_grid(samples: list[Sample], out, columns: int = 3) -> Path:
 
 
 def _save(plt, fig, out: Path) -> Path:
-    """Write a figure as PNG atomically (temporary name, then rename) and close it."""
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.stem}.tmp.png")
-    fig.savefig(tmp, format="png")
+    """Write a figure as PNG atomically (``benchmark.files.atomic``) and close it."""
+    from benchmark.files.atomic import atomic_path
+
+    with atomic_path(out) as tmp:
+        fig.savefig(tmp, format="png")
     plt.close(fig)
-    tmp.replace(out)
     return out
 
 
@@ -214,5 +221,5 @@ def pick_samples(truth: np.ndarray, predicted: np.ndarray, n: int, rng: np.rando
     return np.array(sorted(int(i) for i in chosen), dtype=np.int64)
 
 
-__all__ = ["CLASS_NAMES", "Sample", "draw_prediction", "level_colour", "motion_path", "pick_samples",
-           "relaxed_curves", "sample_grid"]
+__all__ = ["BOX_COLOUR", "CLASS_NAMES", "PRED_COLOUR", "TRUE_COLOUR", "Sample", "draw_prediction", "force_colour",
+           "motion_path", "pick_samples", "relaxed_curves", "sample_grid"]
