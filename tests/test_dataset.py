@@ -172,3 +172,15 @@ def test_label_distribution_is_sane(built):
     no_motion = (table["label_0"] == STOP).mean()
     assert no_motion < 0.5
     assert table["seq_len"].max() >= 4
+
+
+def test_progress_on_a_log_is_a_line_every_few_percent(capsys):
+    from benchmark.data.build import progress_bar
+
+    bar = progress_bar(200, 0, "scenes", enabled=True)  # pytest's stderr is not a terminal
+    for _ in range(200):
+        bar.update()
+    bar.close()
+    lines = capsys.readouterr().err.splitlines()
+    assert "\r" not in "".join(lines) and len(lines) == 20  # 5 %, 10 %, ..., 100 %
+    assert lines[0].startswith("scenes: 10/200 (5%)") and lines[-1].startswith("scenes: 200/200 (100%)")
