@@ -49,7 +49,7 @@ COSINE_FILE = "neighbours_cosine.faiss"  # the IndexFlatIP on normalised float f
 META_FILE = "neighbours.npz"  # medians, training labels, settings, checksums of the two files above
 FORMAT_VERSION = 1
 TIE_MARGIN = 16  # extra neighbours fetched beyond k to see ties at the k-th distance (more fetched if needed)
-DEFAULT_NFLIP = 1  # bit flips probed per hash table at search time
+DEFAULT_NFLIP = 0  # bit flips probed per table: with tables covering the code, 0 gave recall@1 1.0 at 21x (speed/bench_nn.py, 512 bits)
 DEFAULT_BITS_PER_TABLE = 16  # b: bits hashed per table (Norouzi et al.'s MIH: about log2 of the database size)
 
 
