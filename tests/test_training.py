@@ -188,3 +188,32 @@ def test_run_config_holds_its_input_config_and_round_trips():
     assert (nested.input_size, nested.batch_size) == (32, 3)
     with pytest.raises(ConfigError, match="unknown input key"):
         RunConfig.from_dict({"input": {"sizes": 3}})
+
+
+def test_progress_is_plain_lines_in_a_log():
+    import io
+    from types import SimpleNamespace
+
+    from benchmark.train.progress import LogLines, progress_callbacks
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    assert progress_callbacks(True, Tty()) == (True, [])  # a terminal: Lightning's bar
+    assert progress_callbacks(False, io.StringIO()) == (False, [])
+    log = io.StringIO()
+    bar, (lines,) = progress_callbacks(True, log)
+    assert bar is False and isinstance(lines, LogLines)
+    opt = SimpleNamespace(param_groups=[{"lr": 1e-3}])
+    trainer = SimpleNamespace(max_steps=40, global_step=0, current_epoch=0, optimizers=[opt], sanity_checking=False,
+                              callback_metrics={"val/exact": torch.tensor(0.25)})
+    lines.on_train_start(trainer, None)
+    for step in range(1, 41):
+        trainer.global_step = step
+        lines.on_train_batch_end(trainer, None, {"loss": torch.tensor(2.0)}, None, step - 1)
+    lines.on_validation_end(trainer, None)
+    text = log.getvalue().splitlines()
+    assert "\r" not in log.getvalue()
+    assert len(text) == 21 and text[0].startswith("[forscene-bench] step 2/40 (5%)") and "train/loss 2.0000" in text[0]
+    assert text[-2].startswith("[forscene-bench] step 40/40 (100%)") and "val/exact 0.2500" in text[-1]
