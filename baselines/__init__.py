@@ -1,5 +1,8 @@
-"""forscene-bench model zoo: registered networks (see ``benchmark.registry``)."""
+"""forscene-bench model zoo: the paper's networks and the rule floors / physics ceiling (see ``benchmark.registry``).
 
-from baselines import cnn_rnn  # noqa: F401  (importing a model module registers its models)
-from benchmark.registry import create_model, list_models, model_info, register_model
-from benchmark.errors import UnknownModelError
+Importing this package registers every model (the registry imports it through the ``forscene_bench.models``
+entry point): ``cnn_rnn`` (the paper's CNN-RNN family), ``rules`` (chance, most_frequent, force_direction,
+force_lookup) and ``physics_oracle``.
+"""
+
+from baselines import cnn_rnn, physics_oracle, rules  # noqa: F401  (importing a model module registers its models)

@@ -20,6 +20,13 @@ The contract every registered model keeps (plain ``nn.Module``; loss, optimiser 
 * ``forward_features(batch) -> (B, D)``: the joint embedding (the paper's I);
 * ``predict(batch) -> (B, T) int64`` labels, greedy, every position after the first stop is stop.
 
+Rules (``register_rule``: the floors ``chance``, ``most_frequent``, ``force_direction``, ``force_lookup`` and
+the ceiling ``physics_oracle``) are entries of kind ``"rule"``: a class ``cls(seed=..., **kwargs)`` with
+``fit(train_table) -> self``, ``predict(table) -> (N, T) int64`` and ``state() -> dict`` (plain data, saved with
+the run), working on the push table instead of tensors; ``forscene-bench run`` fits and tests them through the
+same evaluator, MLflow logging and figures. A rule class with ``needs_data_dir = True`` also gets
+``data_dir`` (the physics oracle reads the scenes).
+
 ``batch`` is a dict of tensors: ``"image"`` (B, C, H, W) float, the input contract's image inputs stacked in
 the order of ``IMAGE_INPUTS`` (C = 4 for RGB + M, 5 for RGB + M + depth), and ``"force_image"`` (B, 3, H, W).
 """
@@ -44,6 +51,8 @@ class ModelEntry:
     tiny_kwargs: dict = field(default_factory=dict)  # kwargs for a fast tiny variant (smoke tests, dev runs)
     module: str = ""  # where the factory lives
     pretrained_kwargs: dict = field(default_factory=dict)  # kwargs a run config must hold with pretrained weights
+    kind: str = "network"  # "network" (an nn.Module trained by the recipe) | "rule" (fitted on the push table)
+    reads: str = ""  # a rule: what it looks at, in words
 
     @property
     def image_channels(self) -> int:
@@ -93,6 +102,17 @@ def register_model(
     return decorator
 
 
+def register_rule(name: str, cls: type, description: str, reads: str = "the push table") -> type:
+    """Enrol a rule baseline (see the module docstring) under ``name``; returns ``cls`` unchanged.
+
+    ``reads``: what the rule looks at, in words (``forscene-bench models`` prints it)."""
+    if name in _REGISTRY and _REGISTRY[name].factory is not cls:
+        raise ValueError(f"model name {name!r} is already registered by {_REGISTRY[name].module}")
+    _REGISTRY[name] = ModelEntry(name, cls, description, (), {}, cls.__module__, {}, kind="rule", reads=reads)
+    _PARAM_COUNTS[name] = 0
+    return cls
+
+
 PLUGIN_GROUP = "forscene_bench.models"  # entry-point group naming the modules that register models
 _plugins_loaded = False
 
@@ -122,10 +142,10 @@ def model_entry(name: str) -> ModelEntry:
     return _entry(name)
 
 
-def list_models() -> list[str]:
-    """Registered model names, sorted."""
+def list_models(kind: str | None = None) -> list[str]:
+    """Registered model names, sorted; ``kind`` ("network" | "rule") keeps only that kind."""
     load_plugins()
-    return sorted(_REGISTRY)
+    return sorted(n for n, e in _REGISTRY.items() if kind is None or e.kind == kind)
 
 
 def create_model(name: str, *, tiny: bool = False, **kwargs):
@@ -160,6 +180,8 @@ def model_info(name: str) -> dict:
         "num_params": _PARAM_COUNTS[name],
         "tiny_kwargs": dict(entry.tiny_kwargs),
         "module": entry.module,
+        "kind": entry.kind,
+        "reads": entry.reads,
     }
 
 

@@ -126,10 +126,10 @@ def force_image_ms(n: int = 128, size=(64, 64), repeats: int = 5) -> float:
     az, lev = rng.uniform(0, 360, n), rng.integers(1, 4, n)
     x0, y0 = rng.uniform(0, 400, n), rng.uniform(0, 300, n)
     boxes = np.stack([x0, y0, x0 + 100, y0 + 100], axis=1)
-    fi.force_images(u, v, az, lev, 3, src, size)  # warm up
+    fi.force_images(u, v, az, lev / 3, src, size)  # warm up
     t0 = time.perf_counter()
     for _ in range(repeats):
-        fi.force_images(u, v, az, lev, 3, src, size)
+        fi.force_images(u, v, az, lev / 3, src, size)
         fi.box_masks(boxes, src, size)
     return 1000 * (time.perf_counter() - t0) / repeats
 
@@ -141,7 +141,7 @@ def paper_throughput(steps: int = 10) -> list[dict]:
     from benchmark.registry import example_batch, list_models
 
     rows = []
-    for name in list_models():
+    for name in list_models("network"):
         config = resolve_config(name, "paper", {"pretrained": "none"}, ["channels_last=true"])
         recipe = make_recipe(config, np.ones((6, 18), dtype=np.float32)).cuda()
         opt = recipe.configure_optimizers()["optimizer"]

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-TINY_SCENES = 5  # with TINY_SEED the first five procedural scenes fall in val, train, test, test, train
-TINY_SEED = 13
+TINY_SCENES = 5  # with TINY_SEED the first five procedural scenes fall in val, train, train, test, test
+TINY_SEED = 17
 TINY_SIZE = 64  # px: the smallest input AlexNet's pooling stack accepts is 63
 MIN_TRAIN_PUSHES = 32  # the overfitting test needs this many training pushes
 

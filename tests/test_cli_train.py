@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import json
 import re
 import shutil
@@ -177,7 +178,8 @@ def test_predict_matches_the_runs_prediction_and_draws_it(capsys, tmp_path, tiny
     rc, out, err = run_cli(capsys, "predict", "--checkpoint", run_dir / "checkpoints" / "best.ckpt",
                            "--image", tiny_dataset / r.rgb_path, "--depth", tiny_dataset / r.depth_path,
                            "--box", f"{r.box_x0},{r.box_y0},{r.box_x1},{r.box_y1}", "--point", f"{r.impact_u},{r.impact_v}",
-                           "--azimuth", r.azimuth_deg, "--level", r.level, "--out", out_png)
+                           "--azimuth", r.azimuth_deg, "--impulse", math.hypot(r.force_x, r.force_y),
+                           "--out", out_png)
     assert rc == 0, err
     steps = [line.split(": ", 1)[1] for line in out.splitlines() if line.strip().startswith("step ")]
     assert steps == describe([int(preds.loc[r.push_id, f"pred_{t}"]) for t in range(6)])

@@ -14,10 +14,21 @@ from benchmark.inputs import force_image as fi
 SRC = (427, 561)  # (H, W) of a Kinect v1 frame
 
 
-def test_colour_at_the_centre_encodes_azimuth_and_level():
+def test_saturation_is_the_impulse_on_a_log_scale():
+    # hand-worked: 0.04 N s -> 0.2, 3.6 N s -> 1, their geometric mean 0.379... N s -> 0.6; outside: clipped
+    j = np.array([0.04, 3.6, np.sqrt(0.04 * 3.6), 0.01, 10.0])
+    np.testing.assert_allclose(fi.impulse_saturation(j), [0.2, 1.0, 0.6, 0.2, 1.0], atol=1e-12)
+    got = fi.impulse_saturation(torch.tensor(j, dtype=torch.float64)).numpy()
+    np.testing.assert_allclose(got, [0.2, 1.0, 0.6, 0.2, 1.0], atol=1e-9)
+    # two pushes that differ only in magnitude give different force images
+    a, b = fi.force_images([100, 100], [50, 50], [30.0, 30.0], fi.impulse_saturation([0.3, 0.6]), SRC)
+    assert np.abs(a - b).max() > 0.05
+
+
+def test_colour_at_the_centre_encodes_azimuth_and_saturation():
     azimuths = np.array([0.0, 45.0, 90.0, 135.0, 200.0, 315.0, 359.0])
     levels = np.array([1, 2, 3, 3, 2, 1, 3])
-    img = fi.force_images(np.full(7, 100), np.full(7, 50), azimuths, levels, 3, SRC)
+    img = fi.force_images(np.full(7, 100), np.full(7, 50), azimuths, levels / 3, SRC)
     assert img.shape == (7, 3, *SRC) and img.dtype == np.float32
     centre = img[:, :, 50, 100]  # (7, 3) RGB at the impact pixel
     hue, sat, val = fi.rgb_to_hsv(centre)
@@ -49,7 +60,7 @@ def test_wheel_and_its_torch_twin_agree_with_colorsys():
 
 
 def test_sigma_is_five_source_pixels():
-    img = fi.force_images(200, 150, 30.0, 3, 3, SRC)[0]  # full saturation at 30 deg: R = value
+    img = fi.force_images(200, 150, 30.0, 1.0, SRC)[0]  # full saturation at 30 deg: R = value
     value = img.max(axis=0)  # (H, W): the HSV value
     assert value[150, 205] == pytest.approx(np.exp(-0.5), rel=1e-5)  # 5 px right
     assert value[145, 200] == pytest.approx(np.exp(-0.5), rel=1e-5)  # 5 px up
@@ -63,7 +74,7 @@ def test_sigma_is_five_source_pixels():
 
 def test_sigma_scales_with_output_size():
     src, out = (400, 800), (200, 400)  # half size: sigma 2.5 px
-    img = fi.force_images(401, 201, 0.0, 3, 3, src, out)[0]  # source pixel 401 -> output 200.25
+    img = fi.force_images(401, 201, 0.0, 1.0, src, out)[0]  # source pixel 401 -> output 200.25
     value = img.max(axis=0)
     row = value[100]
     xs = np.arange(row.size)
@@ -76,7 +87,7 @@ def test_sigma_scales_with_output_size():
 def test_blob_sits_at_the_impact_pixel_after_resizing(out):
     rng = np.random.default_rng(0)
     u, v = rng.integers(0, SRC[1], 16), rng.integers(0, SRC[0], 16)
-    img = fi.force_images(u, v, rng.uniform(0, 360, 16), rng.integers(1, 4, 16), 3, SRC, out)
+    img = fi.force_images(u, v, rng.uniform(0, 360, 16), rng.integers(1, 4, 16) / 3, SRC, out)
     assert img.shape == (16, 3, *out)
     value = img.max(axis=1).reshape(16, -1)
     rows, cols = np.unravel_index(value.argmax(axis=1), out)
@@ -90,9 +101,9 @@ def test_torch_twin_matches_numpy():
     rng = np.random.default_rng(1)
     u, v = rng.integers(0, SRC[1], 8), rng.integers(0, SRC[0], 8)
     az, lev = rng.uniform(0, 360, 8), rng.integers(1, 4, 8)
-    ref = fi.force_images(u, v, az, lev, 3, SRC, (64, 80))
-    got = fi.force_images_torch(torch.as_tensor(u), torch.as_tensor(v), torch.as_tensor(az), torch.as_tensor(lev),
-                                3, SRC, (64, 80))
+    ref = fi.force_images(u, v, az, lev / 3, SRC, (64, 80))
+    got = fi.force_images_torch(torch.as_tensor(u), torch.as_tensor(v), torch.as_tensor(az), torch.as_tensor(lev / 3),
+                                SRC, (64, 80))
     np.testing.assert_allclose(got.numpy(), ref, atol=1e-5)
     boxes = np.array([[10, 20, 200, 300], [300, 100, 560, 420]], dtype=np.float64)
     np.testing.assert_allclose(fi.box_masks_torch(torch.as_tensor(boxes), SRC, (64, 80)).numpy(),

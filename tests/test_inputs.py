@@ -6,6 +6,8 @@ import json
 import shutil
 
 import cv2
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -13,7 +15,7 @@ import torch
 from benchmark.data.format import labels_of, load_manifest, load_pushes
 from benchmark.errors import DatasetError
 from benchmark.labels.directions import NUM_CLASSES, SEQUENCE_LENGTH, STOP
-from benchmark.inputs.force_image import azimuth_from_colour, box_masks, force_images, rgb_to_hsv
+from benchmark.inputs.force_image import azimuth_from_colour, box_masks, force_images, impulse_saturation, rgb_to_hsv
 from benchmark.labels.directions import CLASS_NAMES, DIRECTIONS
 from benchmark.inputs.datamodule import (
     IMAGENET_MEAN,
@@ -118,7 +120,8 @@ def test_masks_and_force_images_match_the_numpy_reference(dm):
     src = (int(t.image_height.iloc[0]), int(t.image_width.iloc[0]))
     mask = box_masks(t[["box_x0", "box_y0", "box_x1", "box_y1"]].to_numpy(), src, SIZE)
     np.testing.assert_allclose(batch["image"][:, 3:4].numpy(), mask, atol=1e-5)
-    force = force_images(t.impact_u, t.impact_v, t.azimuth_deg, t.level, t.n_levels, src, SIZE)
+    force = force_images(t.impact_u, t.impact_v, t.azimuth_deg, impulse_saturation(np.hypot(t.force_x, t.force_y)),
+                         src, SIZE)
     np.testing.assert_allclose(batch["force_image"].numpy(), force, atol=1e-5)
 
 
@@ -134,7 +137,8 @@ def test_force_blob_sits_at_the_impact_pixel_and_encodes_the_force(dm):
         cy = (r.impact_v + 0.5) * 64 / r.image_height - 0.5
         assert abs(x - cx) <= 0.5 + 1e-6 and abs(y - cy) <= 0.5 + 1e-6
         _, sat, _ = rgb_to_hsv(f[:, y, x] / value[y, x])
-        assert sat == pytest.approx(r.level / r.n_levels, abs=1e-4)
+        j = math.hypot(r.force_x, r.force_y)  # the saturation scale written out: 0.2 + 0.8 log(J/0.04)/log(90)
+        assert sat == pytest.approx(0.2 + 0.8 * min(1.0, max(0.0, math.log(j / 0.04) / math.log(3.6 / 0.04))), abs=1e-4)
         diff = (azimuth_from_colour(f[:, y, x] / value[y, x]) - r.azimuth_deg + 180) % 360 - 180
         assert abs(diff) < 0.05
 
@@ -273,7 +277,8 @@ def test_a_batch_mixing_image_sizes_scales_each_row_by_its_own_size(mixed_sizes_
     batch = make_model_inputs(split.__getitems__(rows.tolist()), depth=True)
     for i, r in enumerate(table.iloc[rows].itertuples()):
         src = (r.image_height, r.image_width)
-        force = force_images(r.impact_u, r.impact_v, r.azimuth_deg, r.level, r.n_levels, src, out)[0]
+        force = force_images(r.impact_u, r.impact_v, r.azimuth_deg, impulse_saturation(math.hypot(r.force_x, r.force_y)),
+                             src, out)[0]
         mask = box_masks([[r.box_x0, r.box_y0, r.box_x1, r.box_y1]], src, out)[0]
         np.testing.assert_allclose(batch["force_image"][i].numpy(), force, atol=1e-5)
         np.testing.assert_allclose(batch["image"][i, 3:4].numpy(), mask, atol=1e-5)

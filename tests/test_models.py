@@ -33,10 +33,10 @@ def batch_for(name, batch_size=2, size=(64, 64)):
 def test_paper_models_registered():
     assert {"alexnet", "alexnet_depth", "resnet", "resnet_depth"} <= set(list_models())
     assert list_models() == sorted(list_models())
-    assert baselines.list_models is list_models
+    assert "alexnet" in list_models() and baselines.cnn_rnn.alexnet is cnn_rnn.alexnet
 
 
-@pytest.mark.parametrize("name", list_models())
+@pytest.mark.parametrize("name", list_models("network"))
 def test_every_registered_model_shapes(name):
     torch.manual_seed(0)
     model = create_model(name, tiny=True).eval()

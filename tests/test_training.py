@@ -118,7 +118,7 @@ def test_learning_rate_goes_from_lr_to_lr_final():
 # ------------------------------------------------------------------------------- every registered model
 
 
-@pytest.mark.parametrize("name", list_models())
+@pytest.mark.parametrize("name", list_models("network"))
 def test_fast_dev_run_every_registered_model(name, tiny_dataset):
     set_determinism(0, threads=2)
     config = tiny_config(name)

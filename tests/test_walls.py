@@ -2,8 +2,8 @@
 
 Each rendered wall pixel's ray is cast again, in closed form, against the wall boxes read back from the
 simulator's Bullet world (their collision shapes and poses, as built). The rasteriser and the collision world
-must put the same wall at the same depth, except at the L's reflex corner, where the simulator still closes the corner with a post
-(``benchmark.sim.physics.WALL_CORNERS = "all"``) that the renderer does not draw.
+must put the same wall at the same depth, the L's reflex corner included (dataset format 1's simulator closed
+it with a post the renderer did not draw).
 """
 
 from __future__ import annotations
@@ -75,8 +75,6 @@ def test_away_from_the_reflex_corner_physics_and_render_meet_the_same_wall(measu
     assert np.percentile(err, 99) < 0.005 and err.max() < 0.02, np.percentile(err, [50, 99, 100])
 
 
-@pytest.mark.xfail(strict=True, reason="the simulator closes the L's reflex corner with a post the renderer does "
-                                       "not draw (WALL_CORNERS='all'); switching to 'convex' changes the checksum")
 def test_at_the_reflex_corner_physics_and_render_agree_too(measured):
     near = measured["near_reflex"]
     err = np.abs(measured["physics"][near] - measured["render"][near])

@@ -32,6 +32,8 @@ def add_parsers(sub) -> None:
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config key (YAML value), e.g. --set batch_size=32 --set model_kwargs.hidden=256")
     r.add_argument("--no-progress", action="store_true", help="no progress bars")
+    r.add_argument("--no-verify", action="store_true",
+                   help="skip checking the dataset's files against its checksum (faster; the default verifies)")
     r.set_defaults(func=cmd_run)
 
     e = sub.add_parser("evaluate", help="score a predictions file (any method) on a dataset's test split",
@@ -39,6 +41,7 @@ def add_parsers(sub) -> None:
     e.add_argument("--data", required=True, help="dataset folder")
     e.add_argument("--predictions", required=True, help="CSV or Parquet: push_id, pred_0..pred_5")
     e.add_argument("--json", action="store_true", help="print all metrics as one JSON line too")
+    e.add_argument("--no-verify", action="store_true", help="skip checking the dataset's files against its checksum")
     e.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("predict", help="what happens if...: predict the motion of one pushed object in an image")
@@ -47,7 +50,11 @@ def add_parsers(sub) -> None:
     p.add_argument("--box", required=True, help="X0,Y0,X1,Y1 the object's 2D box, pixels")
     p.add_argument("--point", required=True, help="U,V the impact pixel (column, row)")
     p.add_argument("--azimuth", required=True, type=float, help="force azimuth, degrees (0 = +x right, 90 = away)")
-    p.add_argument("--level", required=True, type=int, help="force magnitude level, 1..n-levels")
+    p.add_argument("--impulse", type=float, default=None,
+                   help="force magnitude |J|, N s (the force image's saturation; the generator's range is 0.04-3.6)")
+    p.add_argument("--level", type=int, default=None,
+                   help="force level 1..n-levels, used when --impulse is not given: |J| = level x 0.22 N s "
+                        "(the geometric mean of the generator's unit impulses)")
     p.add_argument("--n-levels", type=int, default=3, help="number of magnitude levels (the dataset's: 3)")
     p.add_argument("--depth", default=None, help="depth PNG, uint16 millimetres (needed by the _depth models)")
     p.add_argument("--out", default=None, help="output drawing PNG (default: <image stem>_prediction.png)")
@@ -66,7 +73,7 @@ def cmd_run(args) -> int:
 
     config = resolve_config(args.model, args.profile,
                             {"seed": args.seed, "max_steps": args.max_steps, "pretrained": args.pretrained,
-                             "data": args.data}, args.set)
+                             "data": args.data, "verify": False if args.no_verify else None}, args.set)
     _check_model(config.model)
     result = run_experiment(config, tracking_uri=args.tracking_uri, runs_dir=args.runs_dir, resume=args.resume,
                             progress=not args.no_progress)
@@ -74,6 +81,10 @@ def cmd_run(args) -> int:
 
     with pd.option_context("display.width", 120, "display.max_columns", 10):
         print(result.table().to_string())
+    for floor in result.below_floor():
+        print(f"WARNING: {config.model} scores below the rule {floor!r} on test exact "
+              f"({100 * result.metrics['exact']:.2f} < {100 * result.floors[floor]['exact']:.2f}): "
+              "this run does not beat a trivial rule")
     print(f"steps {result.global_step}, wall time {result.wall_s:.0f} s")
     print(f"MLflow run id: {result.run_id}")
     print(f"run folder: {result.run_dir}   (tracking URI {result.tracking_uri})")
@@ -94,7 +105,7 @@ def cmd_evaluate(args) -> int:
 
     from benchmark.eval.predictions import score_predictions, summary_table
 
-    scores = score_predictions(args.data, args.predictions)
+    scores = score_predictions(args.data, args.predictions, verify=not args.no_verify)
     print(summary_table(scores).to_string())
     if args.json:
         metrics = scores["predictions"]
@@ -115,6 +126,26 @@ def _parse_box(text: str) -> list[float]:
     return [x0, y0, x1, y1]
 
 
+UNIT_IMPULSE_NS = 0.22  # |J| per --level when --impulse is not given: ~ sqrt(0.04 * 1.2), the unit range's middle
+
+
+def _query_impulse(args) -> float:
+    """|J| of a predict query (N s) from --impulse, else from --level; QueryError names the bad option."""
+    import math
+
+    from benchmark.errors import QueryError
+
+    if args.impulse is not None:
+        if not (math.isfinite(args.impulse) and args.impulse > 0):
+            raise QueryError(f"--impulse: must be a positive number of N s, got {args.impulse}")
+        return float(args.impulse)
+    if args.level is None:
+        raise QueryError("give the force's magnitude: --impulse N_S (or --level L)")
+    if not 1 <= args.level <= args.n_levels:
+        raise QueryError(f"--level: must be in 1..{args.n_levels} (--n-levels), got {args.level}")
+    return args.level * UNIT_IMPULSE_NS
+
+
 def cmd_predict(args) -> int:
     import torch
 
@@ -128,8 +159,7 @@ def cmd_predict(args) -> int:
 
     box = _parse_box(args.box)
     u, v = parse_vector(args.point, 2, "--point")
-    if not 1 <= args.level <= args.n_levels:
-        raise QueryError(f"--level: must be in 1..{args.n_levels} (--n-levels), got {args.level}")
+    impulse = _query_impulse(args)
     model, config = load_checkpoint(args.checkpoint)
     rgb = read_rgb(args.image, error=QueryError)
     depth = read_depth(args.depth, error=QueryError) if args.depth else None
@@ -142,18 +172,18 @@ def cmd_predict(args) -> int:
     if depth is not None and depth.shape != rgb.shape[:2]:
         raise QueryError(f"--depth: {depth.shape[1]}x{depth.shape[0]} does not match the image's {src_w}x{src_h}")
 
-    raw = query_batch(rgb, box, (int(u), int(v)), args.azimuth, args.level, args.n_levels, config.size,
+    raw = query_batch(rgb, box, (int(u), int(v)), args.azimuth, impulse, config.size,
                       depth=depth if use_depth else None)  # resized as the input cache does
     with torch.no_grad():
         labels = model.predict(make_model_inputs(raw, use_depth, config.force_sigma_min_px))[0].numpy()
     names = describe(labels)
-    print(f"model {config.model} ({args.checkpoint}); force azimuth {args.azimuth:g} deg, level {args.level}/{args.n_levels} "
+    print(f"model {config.model} ({args.checkpoint}); force azimuth {args.azimuth:g} deg, |J| {impulse:.3g} N s "
           f"at ({int(u)}, {int(v)})")
     for t, name in enumerate(names):
         print(f"  step {t}: {name}")
     out = Path(args.out) if args.out else Path(f"{Path(args.image).stem}_prediction.png")
-    draw_prediction(Sample(rgb, tuple(box), (int(u) + 0.5, int(v) + 0.5), args.azimuth, args.level,
-                           args.n_levels, labels, None, f"{Path(args.image).name}: {config.model}"), out)
+    draw_prediction(Sample(rgb, tuple(box), (int(u) + 0.5, int(v) + 0.5), args.azimuth, impulse,
+                           labels, None, f"{Path(args.image).name}: {config.model}"), out)
     print(f"wrote {out}")
     return 0
 
@@ -168,11 +198,14 @@ def cmd_models(args) -> int:
     for name in list_models():
         info = model_info(name)
         c = info["input_contract"]
-        rows.append((name, " + ".join(c["inputs"]), f"{c['image_channels']}+{c['force_image_channels']}",
-                     f"{info['num_params'] / 1e6:.1f}M", info["description"]))
-    header = ("model", "inputs", "channels (image+force)", "parameters", "description")
-    widths = [max(len(str(r[i])) for r in [header, *rows]) for i in range(4)]
+        if info["kind"] == "rule":
+            rows.append((name, "rule", info["reads"], "-", "-", info["description"]))
+        else:
+            rows.append((name, "network", " + ".join(c["inputs"]), f"{c['image_channels']}+{c['force_image_channels']}",
+                         f"{info['num_params'] / 1e6:.1f}M", info["description"]))
+    header = ("model", "kind", "inputs", "channels (image+force)", "parameters", "description")
+    widths = [max(len(str(r[i])) for r in [header, *rows]) for i in range(5)]
     for r in [header, *rows]:
-        print("  ".join(str(x).ljust(wd) for x, wd in zip(r[:4], widths)) + "  " + r[4])
+        print("  ".join(str(x).ljust(wd) for x, wd in zip(r[:5], widths)) + "  " + r[5])
     return 0
 

@@ -342,9 +342,11 @@ def gather(source: SceneSource, out: Path, config: BuildConfig, digest: str, met
             "tick_seconds": config.physics.dt,
             "impulse": "applied before tick 1 as an instantaneous momentum change at the impact point",
             "force_image": "Gaussian sigma 5 px at source resolution at the impact pixel; hue = azimuth, "
-                           "saturation = level / n_levels, value = blob",
-            "split": "hash of (seed, scene_id) in proportions 2666:2619:5050" if source.name != "sunrgbd"
-                     else source.params().get("split_rule", ""),
+                           "saturation = 0.2 + 0.8 * clip(log(|J| / 0.04 N s) / log(3.6 / 0.04), 0, 1), value = blob",
+            "split": (f"hash of (seed, scene_id) in shares {source.params().get('split_shares')}"
+                      if source.name != "sunrgbd" else source.params().get("split_rule", "")),
+            "walls": "slabs behind each layout segment, inside = the floor polygon side; convex corners closed, "
+                     "reflex corners open (the same rule for physics, rendering and the SUN RGB-D support policy)",
             "depth_png": "uint16 millimetres, 0 = invalid",
         },
         "package_versions": package_versions(),

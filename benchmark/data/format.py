@@ -32,7 +32,10 @@ from benchmark import __version__
 from benchmark.errors import DatasetError
 from benchmark.labels.directions import SEQUENCE_LENGTH
 
-FORMAT_VERSION = "forscene-dataset/1"
+# 2: procedural split 60 : 15 : 25, walls close only convex corners (physics = rendering), full-precision
+#    scene JSON, the force image's saturation from the impulse |J| (recorded under conventions)
+FORMAT_VERSION = "forscene-dataset/2"
+SPLITS = ("train", "val", "test")  # the split names of the push table
 LABEL_COLUMNS = [f"label_{t}" for t in range(SEQUENCE_LENGTH)]
 PUSH_COLUMNS = [
     "push_id",  # "<scene_id>/<object_id>/<point_index>/<level>", unique, stable across rebuilds
@@ -115,7 +118,9 @@ def load_manifest(path: str | os.PathLike) -> dict:
     except (OSError, json.JSONDecodeError) as e:
         raise DatasetError(f"{manifest}: unreadable ({e})") from None
     if m.get("format_version") != FORMAT_VERSION:
-        raise DatasetError(f"{manifest}: field 'format_version' is {m.get('format_version')!r}; this version reads {FORMAT_VERSION!r}")
+        raise DatasetError(f"{manifest}: field 'format_version' is {m.get('format_version')!r}; this version reads "
+                           f"{FORMAT_VERSION!r}: rebuild it (delete {path} and run `forscene-bench data build --out "
+                           f"{path}` with the same --source / --scenes / --seed)")
     return m
 
 
@@ -134,3 +139,8 @@ def load_pushes(path: str | os.PathLike):
 def labels_of(table) -> np.ndarray:
     """The (N, 6) int64 label array of a push table."""
     return table[LABEL_COLUMNS].to_numpy(np.int64)
+
+
+def impulse_magnitude(table) -> np.ndarray:
+    """|J| of each push of a push table, N s (the impulse is horizontal: ``force_x``, ``force_y``)."""
+    return np.hypot(table["force_x"].to_numpy(np.float64), table["force_y"].to_numpy(np.float64))

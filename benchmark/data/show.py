@@ -48,7 +48,7 @@ def draw_push(rgb: np.ndarray, camera, row, true_labels, pred_labels=None, objec
     canvas = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR)
     x0, y0, x1, y1 = (int(round(row[k])) for k in ("box_x0", "box_y0", "box_x1", "box_y1"))
     cv2.rectangle(canvas, (x0, y0), (x1, y1), _bgr(BOX_COLOUR), 2, cv2.LINE_AA)
-    colour = force_colour(row["azimuth_deg"], row["level"], row["n_levels"])
+    colour = force_colour(row["azimuth_deg"], float(np.hypot(row["force_x"], row["force_y"])))
     point = np.array([row["impact_x"], row["impact_y"], row["impact_z"]])
     force = np.array([row["force_x"], row["force_y"], row["force_z"]])
     tip = point + FORCE_ARROW_METRES * force / max(np.linalg.norm(force), 1e-9)
@@ -70,10 +70,11 @@ def draw_push(rgb: np.ndarray, camera, row, true_labels, pred_labels=None, objec
 
 def force_image_of(row) -> np.ndarray:
     """The push's force image at source resolution as (H, W, 3) uint8 RGB."""
-    from benchmark.inputs.force_image import force_images
+    from benchmark.inputs.force_image import force_images, impulse_saturation
 
     h, w = int(row["image_height"]), int(row["image_width"])
-    img = force_images(row["impact_u"], row["impact_v"], row["azimuth_deg"], row["level"], row["n_levels"], (h, w))[0]
+    img = force_images(row["impact_u"], row["impact_v"], row["azimuth_deg"],
+                       impulse_saturation(np.hypot(row["force_x"], row["force_y"])), (h, w))[0]
     return (np.transpose(img, (1, 2, 0)) * 255).round().astype(np.uint8)
 
 

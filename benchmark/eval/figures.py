@@ -5,7 +5,7 @@ Drawing conventions (schematic, no camera model is used):
 
 * force arrow: from the impact pixel along the force's azimuth phi drawn as image direction
   (cos phi, -sin phi), i.e. world +x to the right and +y (away from the camera) upwards, in the force's colour
-  (:func:`force_colour`: the force image's colour wheel, hue = azimuth, saturation = level / n_levels; the one
+  (:func:`force_colour`: the force image's colour wheel, hue = azimuth, saturation = the impulse; the one
   colour convention of every push drawing, ``benchmark.data.show`` too); the query box in ``BOX_COLOUR``;
 * motion: each step's unit direction (``benchmark.labels.directions.DIRECTIONS``) chained from the origin, seen
   in an oblique view (x right, z up, y receding up-right at 30 degrees); predicted solid ``PRED_COLOUR``, true
@@ -38,12 +38,12 @@ def _plt():
     return plt
 
 
-def force_colour(azimuth_deg: float, level: float, n_levels: float) -> tuple[int, int, int]:
+def force_colour(azimuth_deg: float, impulse: float) -> tuple[int, int, int]:
     """RGB (0-255) of a force arrow: the force image's colour wheel at its peak (hue = azimuth, saturation =
-    level / n_levels)."""
-    from benchmark.inputs.force_image import wheel_colour
+    the impulse |J| in N s on the force image's log scale)."""
+    from benchmark.inputs.force_image import impulse_saturation, wheel_colour
 
-    rgb = wheel_colour([azimuth_deg], [level / max(n_levels, 1)])[0]
+    rgb = wheel_colour([azimuth_deg], [float(impulse_saturation(impulse))])[0]
     return tuple(int(round(255 * c)) for c in rgb)
 
 
@@ -99,6 +99,21 @@ def relaxed_curves(curves: dict[str, dict], out_dir) -> tuple[Path, Path]:
     return paths[0], paths[1]
 
 
+def noise_curve_figure(curve: dict[float, float], out) -> Path:
+    """The physics oracle's test exact accuracy (%) against the geometric noise of the boxes (centre sigma, cm)."""
+    plt = _plt()
+    noise = sorted(curve)
+    fig, ax = plt.subplots(figsize=(4.6, 3.6), dpi=120)
+    ax.plot([100.0 * n for n in noise], [100.0 * curve[n] for n in noise], marker="o")
+    ax.set_xlabel("box noise: centre sigma (cm); yaw 1.5 deg/cm, size 2.5 %/cm")
+    ax.set_ylabel("test exact (%)")
+    ax.set_title("physics oracle: re-simulated with perturbed boxes")
+    ax.set_ylim(0, 100)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return _save(plt, fig, Path(out))
+
+
 # ------------------------------------------------------------------------------------- Figure 6 grid
 
 
@@ -110,8 +125,7 @@ class Sample:
     box: tuple[float, float, float, float]  # x0, y0, x1, y1 source pixels
     point: tuple[float, float]  # impact pixel (u, v)
     azimuth_deg: float
-    level: float
-    n_levels: float
+    impulse: float  # |J|, N s
     predicted: np.ndarray  # (6,) labels
     truth: np.ndarray | None = None  # (6,) labels, if known
     title: str = ""
@@ -124,11 +138,13 @@ def _draw_image(ax, s: Sample) -> None:
     ax.imshow(s.rgb)
     x0, y0, x1, y1 = s.box
     ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, edgecolor=_unit(BOX_COLOUR), linewidth=1.2))
-    length = 0.15 * max(h, w) * (0.6 + 0.4 * s.level / max(s.n_levels, 1))
+    from benchmark.inputs.force_image import impulse_saturation
+
+    length = 0.15 * max(h, w) * (0.6 + 0.4 * float(impulse_saturation(s.impulse)))  # longer for a stronger push
     phi = math.radians(s.azimuth_deg)
     dx, dy = length * math.cos(phi), -length * math.sin(phi)
     ax.add_patch(FancyArrow(s.point[0] - dx, s.point[1] - dy, dx, dy, width=0.012 * max(h, w),
-                            length_includes_head=True, facecolor=_unit(force_colour(s.azimuth_deg, s.level, s.n_levels)),
+                            length_includes_head=True, facecolor=_unit(force_colour(s.azimuth_deg, s.impulse)),
                             edgecolor="black", linewidth=0.8))
     ax.plot([s.point[0]], [s.point[1]], "o", color="black", markersize=3)
     ax.set_xlim(0, w)

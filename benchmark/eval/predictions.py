@@ -88,12 +88,16 @@ def write_predictions(path, test_table, preds: np.ndarray) -> Path:
     return Path(path)
 
 
-def score_predictions(data_dir, path) -> dict[str, dict]:
-    """Metrics of a predictions file on the dataset's test split, beside the most-frequent-sequence baseline
-    (when the dataset has a training split): ``{"predictions": metrics, "most-frequent": metrics}``."""
-    from benchmark.data.format import labels_of, load_pushes
-    from benchmark.eval.metrics import evaluate, most_frequent_sequence_baseline
+def score_predictions(data_dir, path, verify: bool = True) -> dict[str, dict]:
+    """Metrics of a predictions file on the dataset's test split, beside the floor rules fitted on the
+    training split (when there is one): ``{"predictions": metrics, "most_frequent": metrics, ...}``.
+    ``verify``: check the dataset's files against its checksum first (``benchmark.data.verify``)."""
+    from benchmark.data.format import labels_of, load_manifest, load_pushes
+    from benchmark.data.verify import verify_dataset
+    from benchmark.eval.metrics import evaluate
+    from benchmark.eval.rules import score_floors
 
+    verify_dataset(data_dir) if verify else load_manifest(data_dir)
     table = load_pushes(data_dir)
     test = table[table["split"] == "test"].reset_index(drop=True)
     train = table[table["split"] == "train"]
@@ -105,7 +109,7 @@ def score_predictions(data_dir, path) -> dict[str, dict]:
         raise PredictionsError(f"{path}: {e}") from None
     scores = {"predictions": metrics}
     if len(train):
-        scores["most-frequent"] = evaluate(truth, most_frequent_sequence_baseline(labels_of(train), len(test)))
+        scores.update(score_floors(train, test, 0, Path(data_dir)))
     return scores
 
 

@@ -3,8 +3,8 @@
 A raw batch (dict of CPU tensors, built only by :func:`raw_batch`, for a split's rows by
 :class:`benchmark.inputs.datamodule.PushSplit` and for one ``predict`` query by :func:`query_batch`):
 ``rgb`` (B, H, W, 3) uint8 at the model input size, ``depth`` (B, H, W) int32 mm (with depth only), ``box``
-(B, 4) float32 source pixels, ``impact`` (B, 2) float32 (u, v) source pixels, ``azimuth`` / ``level`` /
-``n_levels`` (B,) float32, ``src_hw`` (B, 2) int64 (each row's own source size), and where known ``labels``
+(B, 4) float32 source pixels, ``impact`` (B, 2) float32 (u, v) source pixels, ``azimuth`` (degrees) and
+``impulse`` (|J|, N s) (B,) float32, ``src_hw`` (B, 2) int64 (each row's own source size), and where known ``labels``
 (B, 6) int64 and ``row`` (B,) int64 (the row in the split's table).
 
 :func:`make_model_inputs` turns it into what a model sees (paper, "Model architecture"; REFERENCE.md):
@@ -30,6 +30,7 @@ from benchmark.inputs.force_image import (
     FORCE_SIGMA_PX,
     box_masks_torch,
     force_images_torch,
+    impulse_saturation,
 )
 from benchmark.labels.directions import STOP
 
@@ -39,7 +40,7 @@ DEPTH_MAX_M = 8.0  # depth is clamped at 8 m (REFERENCE.md, SUN RGB-D) before sc
 DEPTH_CENTRE, DEPTH_SCALE = 0.5, 0.25  # depth channel = (d / 8 m - centre) / scale
 
 
-def raw_batch(rgb, box, impact, azimuth, level, n_levels, src_hw, depth=None, labels=None, rows=None,
+def raw_batch(rgb, box, impact, azimuth, impulse, src_hw, depth=None, labels=None, rows=None,
               mirror=None) -> dict[str, torch.Tensor]:
     """Arrays of B pushes (numpy, any numeric dtype) -> the raw batch of the module docstring.
 
@@ -51,8 +52,7 @@ def raw_batch(rgb, box, impact, azimuth, level, n_levels, src_hw, depth=None, la
         "box": torch.from_numpy(np.asarray(box, dtype=np.float32).reshape(-1, 4)),
         "impact": torch.from_numpy(np.asarray(impact, dtype=np.float32).reshape(-1, 2)),
         "azimuth": torch.from_numpy(np.asarray(azimuth, dtype=np.float32).reshape(-1)),
-        "level": torch.from_numpy(np.asarray(level, dtype=np.float32).reshape(-1)),
-        "n_levels": torch.from_numpy(np.asarray(n_levels, dtype=np.float32).reshape(-1)),
+        "impulse": torch.from_numpy(np.asarray(impulse, dtype=np.float32).reshape(-1)),
         "src_hw": torch.from_numpy(np.asarray(src_hw, dtype=np.int64).reshape(-1, 2)),
     }
     if labels is not None:
@@ -66,11 +66,11 @@ def raw_batch(rgb, box, impact, azimuth, level, n_levels, src_hw, depth=None, la
     return batch
 
 
-def query_batch(rgb: np.ndarray, box, point, azimuth: float, level: float, n_levels: float, size,
+def query_batch(rgb: np.ndarray, box, point, azimuth: float, impulse: float, size,
                 depth: np.ndarray | None = None) -> dict[str, torch.Tensor]:
     """One query (``predict``) at source resolution -> a raw batch of one row, resized as the cache does."""
     src_h, src_w = rgb.shape[:2]
-    return raw_batch(resize_rgb(rgb, size)[None], [box], [point], [azimuth], [level], [n_levels], [[src_h, src_w]],
+    return raw_batch(resize_rgb(rgb, size)[None], [box], [point], [azimuth], [impulse], [[src_h, src_w]],
                      depth=None if depth is None else resize_depth(depth, size)[None])
 
 
@@ -135,8 +135,9 @@ def make_model_inputs(raw: dict[str, torch.Tensor], depth: bool, force_sigma_min
         mask[sel] = box_masks_torch(raw["box"][sel], src, (h, w), device=device)
         impact = raw["impact"][sel]
         sigma = force_sigma_source_px(src, (h, w), force_sigma_min_px)
-        force[sel] = force_images_torch(impact[:, 0], impact[:, 1], raw["azimuth"][sel], raw["level"][sel],
-                                        raw["n_levels"][sel], src, (h, w), sigma_px=sigma, device=device)
+        force[sel] = force_images_torch(impact[:, 0], impact[:, 1], raw["azimuth"][sel],
+                                        impulse_saturation(raw["impulse"][sel]), src, (h, w), sigma_px=sigma,
+                                        device=device)
     channels = [x, mask]
     if depth:
         d = raw["depth"].float().div(1000.0).clamp(0.0, DEPTH_MAX_M) / DEPTH_MAX_M  # (B, H, W) in [0, 1]

@@ -25,7 +25,7 @@ import numpy as np
 import pytorch_lightning as pl
 import torch
 
-from benchmark.data.format import LABEL_COLUMNS, load_manifest, load_pushes
+from benchmark.data.format import LABEL_COLUMNS, SPLITS, impulse_magnitude, load_manifest, load_pushes
 from benchmark.errors import DatasetError
 from benchmark.inputs.batch import (  # noqa: F401  (re-exported: the names a model input is made with)
     IMAGENET_MEAN,
@@ -39,7 +39,6 @@ from benchmark.inputs.cache import InputCache
 from benchmark.inputs.config import InputConfig, as_size  # noqa: F401  (re-exported)
 from benchmark.labels.directions import NUM_CLASSES, SEQUENCE_LENGTH
 
-SPLITS = ("train", "val", "test")
 
 
 # --------------------------------------------------------------------------------------- one split
@@ -65,8 +64,7 @@ class PushSplit(torch.utils.data.Dataset):
         self.box = t[["box_x0", "box_y0", "box_x1", "box_y1"]].to_numpy(np.float32)  # (N, 4)
         self.impact = t[["impact_u", "impact_v"]].to_numpy(np.float32)  # (N, 2)
         self.azimuth = t["azimuth_deg"].to_numpy(np.float32)
-        self.level = t["level"].to_numpy(np.float32)
-        self.n_levels = t["n_levels"].to_numpy(np.float32)
+        self.impulse = impulse_magnitude(t).astype(np.float32)  # (N,) |J|, N s
         self.src_hw = t[["image_height", "image_width"]].to_numpy(np.int64)  # (N, 2)
         self.labels = t[LABEL_COLUMNS].to_numpy(np.int64)  # (N, 6)
 
@@ -86,8 +84,8 @@ class PushSplit(torch.utils.data.Dataset):
         if self.depth:
             depth = np.empty((len(rows),) + self.cache.depth.shape[1:], dtype=np.uint16)
             depth[order] = self.cache.depth[images[order]]
-        return raw_batch(rgb, self.box[rows], self.impact[rows], self.azimuth[rows], self.level[rows],
-                         self.n_levels[rows], self.src_hw[rows], depth=depth, labels=self.labels[rows], rows=rows,
+        return raw_batch(rgb, self.box[rows], self.impact[rows], self.azimuth[rows], self.impulse[rows],
+                         self.src_hw[rows], depth=depth, labels=self.labels[rows], rows=rows,
                          mirror=mirror)
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
@@ -222,7 +220,8 @@ class ForSceneDataModule(pl.LightningDataModule):
         self.cache = InputCache(self.data_dir, self.config.size, self.cache_root)
         self.cache.ensure(self.table, self.manifest["checksum"])
         for split in SPLITS:
-            part = self.table[self.table["split"] == split]
+            names = self.config.train_splits if split == "train" else [split]  # paper protocol: train + val
+            part = self.table[self.table["split"].isin(names)]
             if split == "train" and self.config.train_limit is not None:
                 part = part.iloc[: self.config.train_limit]
             if len(part) == 0:

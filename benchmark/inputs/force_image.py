@@ -5,7 +5,12 @@ impact pixel, sigma = ``FORCE_SIGMA_PX`` = 5 px at the *source* image's resoluti
 wheel in HSV:
 
 * hue        = the force's azimuth phi in degrees (0 along +x world, 90 along +y, counter-clockwise);
-* saturation = magnitude, ``level / n_levels`` (level 1..n_levels; the paper's forces have 3 levels);
+* saturation = the push's impulse magnitude |J| on a log scale (:func:`impulse_saturation`):
+  ``s = S_MIN + (1 - S_MIN) * log(|J| / J_MIN) / log(J_MAX / J_MIN)``, clipped to [S_MIN, 1], with
+  ``[J_MIN, J_MAX] = IMPULSE_RANGE_NS`` = [0.04, 3.6] N s (the generator's range: unit impulses 0.04-1.2 N s
+  times levels 1-3) and ``S_MIN = 0.2`` (so the weakest push still shows its hue). Two pushes that differ only
+  in magnitude give different force images (the paper: each point of the wheel is "a unique direction and
+  magnitude"); ``level / n_levels`` would hide the per-push unit impulse, which decides how far an object goes;
 * value      = the blob (peak 1 at the impact pixel).
 
 HSV -> RGB is linear in the value, so the image is ``colour(hue, sat)[c] * gy[y] * gx[x]``: an outer product
@@ -38,6 +43,19 @@ from scipy.special import erf
 
 FORCE_SIGMA_PX = 5.0  # force blob standard deviation, px at source resolution (paper: "5 pixels")
 MASK_SIGMA_PX = 10.0  # mask blur standard deviation, px at source resolution (our choice; paper silent)
+IMPULSE_RANGE_NS = (0.04, 3.6)  # |J| mapped to saturation S_MIN .. 1 on a log scale, N s (the generator's range)
+SATURATION_MIN = 0.2  # saturation of the weakest impulse (a hue must stay visible)
+
+
+def impulse_saturation(impulse_ns):
+    """|J| (N s; numpy array, tensor or scalar) -> the force image's saturation in [SATURATION_MIN, 1]."""
+    lo, hi = IMPULSE_RANGE_NS
+    scale = 1.0 / math.log(hi / lo)
+    if hasattr(impulse_ns, "clamp"):  # torch
+        t = (impulse_ns.clamp_min(1e-12) / lo).log() * scale
+        return SATURATION_MIN + (1.0 - SATURATION_MIN) * t.clamp(0.0, 1.0)
+    t = np.log(np.maximum(np.asarray(impulse_ns, dtype=np.float64), 1e-12) / lo) * scale
+    return SATURATION_MIN + (1.0 - SATURATION_MIN) * np.clip(t, 0.0, 1.0)
 
 
 # ----------------------------------------------------------------------------------------------- colour
@@ -84,20 +102,21 @@ def _scales(src_size, out_size) -> tuple[int, int, float, float]:
 
 
 def force_images(
-    u, v, azimuth_deg, level, n_levels, src_size, out_size=None, sigma_px: float = FORCE_SIGMA_PX
+    u, v, azimuth_deg, saturation, src_size, out_size=None, sigma_px: float = FORCE_SIGMA_PX
 ) -> np.ndarray:
     """Force images ``(N, 3, h, w)`` float32 RGB in [0, 1].
 
     ``u, v``: impact pixel column and row at the source resolution, ``(N,)`` or scalars; ``azimuth_deg``: the
-    force's azimuth phi; ``level / n_levels``: the saturation; ``src_size = (H, W)`` of the source image;
-    ``out_size = (h, w)`` the rendered size (default: the source size); ``sigma_px`` at source resolution.
+    force's azimuth phi; ``saturation``: the magnitude (:func:`impulse_saturation` of |J|); ``src_size = (H, W)``
+    of the source image; ``out_size = (h, w)`` the rendered size (default: the source size); ``sigma_px`` at
+    source resolution.
     """
-    u, v, az, lev, nlev = _batch(u, v, azimuth_deg, level, n_levels)
+    u, v, az, sat = _batch(u, v, azimuth_deg, saturation)
     out_h, out_w, sy, sx = _scales(src_size, out_size)
     cx, cy = (u + 0.5) * sx - 0.5, (v + 0.5) * sy - 0.5  # (N,) centre in output pixel indices
     gx = np.exp(-0.5 * ((np.arange(out_w)[None, :] - cx[:, None]) / (sigma_px * sx)) ** 2)  # (N, w)
     gy = np.exp(-0.5 * ((np.arange(out_h)[None, :] - cy[:, None]) / (sigma_px * sy)) ** 2)  # (N, h)
-    colour = wheel_colour(az, lev / nlev)  # (N, 3)
+    colour = wheel_colour(az, sat)  # (N, 3)
     blob = gy[:, :, None].astype(np.float32) * gx[:, None, :].astype(np.float32)  # (N, h, w), peak 1
     return colour[:, :, None, None] * blob[:, None, :, :]  # (N, 3, h, w)
 
@@ -149,20 +168,20 @@ def wheel_colour_torch(azimuth_deg, saturation):
 
 
 def force_images_torch(
-    u, v, azimuth_deg, level, n_levels, src_size, out_size=None, sigma_px: float = FORCE_SIGMA_PX, device=None
+    u, v, azimuth_deg, saturation, src_size, out_size=None, sigma_px: float = FORCE_SIGMA_PX, device=None
 ):
     """Torch twin of :func:`force_images`: ``(N, 3, h, w)`` float32 on ``device`` (default: ``u``'s)."""
     import torch
 
     device = device if device is not None else getattr(u, "device", "cpu")
-    u, v, az, lev, nlev = _tbatch(device, u, v, azimuth_deg, level, n_levels)
+    u, v, az, sat = _tbatch(device, u, v, azimuth_deg, saturation)
     out_h, out_w, sy, sx = _scales(src_size, out_size)
     cx, cy = (u + 0.5) * sx - 0.5, (v + 0.5) * sy - 0.5
     xs = torch.arange(out_w, device=device, dtype=torch.float32)
     ys = torch.arange(out_h, device=device, dtype=torch.float32)
     gx = torch.exp(-0.5 * ((xs[None, :] - cx[:, None]) / (sigma_px * sx)) ** 2)  # (N, w)
     gy = torch.exp(-0.5 * ((ys[None, :] - cy[:, None]) / (sigma_px * sy)) ** 2)  # (N, h)
-    colour = wheel_colour_torch(az, lev / nlev)  # (N, 3)
+    colour = wheel_colour_torch(az, sat)  # (N, 3)
     return colour[:, :, None, None] * (gy[:, None, :, None] * gx[:, None, None, :])  # (N, 3, h, w)
 
 

@@ -10,12 +10,10 @@ on the *outer* side of the segment (its inner face lies on the segment), from ``
 
 * Inside: the side of the segment where the floor polygon is (a point 1 cm from the segment's middle, tested
   with the even–odd rule); a layout without a floor polygon has the camera on the inside of every wall.
-* Corners (``corners="convex"``, the renderer's rule): a slab is lengthened by ``thickness`` past an end whose
-  corner is convex (the point just past the end on the outer side lies outside the floor polygon), which
-  closes the corner; at the reflex corner of an L it is not lengthened, since that would poke a
-  ``thickness`` x ``thickness`` post into the room. ``corners="all"`` (the simulator's rule today, see
-  ``benchmark.sim.physics.WALL_CORNERS``) lengthens every slab at both ends, posts included. Without a floor
-  polygon both rules lengthen both ends.
+* Corners: a slab is lengthened by ``thickness`` past an end whose corner is convex (the point just past the
+  end on the outer side lies outside the floor polygon), which closes the corner; at the reflex corner of an L
+  it is not lengthened, since that would poke a ``thickness`` x ``thickness`` post into the room. Without a
+  floor polygon both ends are lengthened. (Dataset format 1's simulator lengthened every end, posts included.)
 """
 
 from __future__ import annotations
@@ -48,10 +46,8 @@ def point_in_polygon(x: float, y: float, poly: np.ndarray) -> bool:
     return inside
 
 
-def wall_slabs(layout: Layout, camera_xy, thickness: float = WALL_THICKNESS, corners: str = "convex") -> list[Box]:
+def wall_slabs(layout: Layout, camera_xy, thickness: float = WALL_THICKNESS) -> list[Box]:
     """One static box per wall segment of ``layout``, by the rule of the module docstring (same order)."""
-    if corners not in ("convex", "all"):
-        raise ValueError(f"corners: 'convex' or 'all', got {corners!r}")
     height = layout.ceiling_z - layout.floor_z
     poly = np.asarray(layout.floor, float) if layout.floor is not None else None
     slabs = []
@@ -70,7 +66,7 @@ def wall_slabs(layout: Layout, camera_xy, thickness: float = WALL_THICKNESS, cor
         ext = []  # lengthening past a, past b
         for end, away in ((a, -d), (b, d)):
             probe = end + 0.5 * thickness * (away + n)  # just past the end, on the outer side
-            convex = poly is None or corners == "all" or not point_in_polygon(*probe, poly)
+            convex = poly is None or not point_in_polygon(*probe, poly)
             ext.append(thickness if convex else 0.0)
         lo, hi = -length / 2.0 - ext[0], length / 2.0 + ext[1]
         centre = mid + d * ((lo + hi) / 2.0) + n * (thickness / 2.0)

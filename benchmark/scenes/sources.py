@@ -16,6 +16,9 @@ from benchmark.scenes.model import Scene
 
 # The paper's split proportions (SUN RGB-D images): train : val : test = 2666 : 2619 : 5050.
 SPLIT_COUNTS = {"train": 2666, "val": 2619, "test": 5050}
+# Procedural rooms (format 2): 60 : 15 : 25. SUN RGB-D keeps 26 % for training because its official split does;
+# a generated dataset need not, and the paper itself trained on train + val (30,655 of 65k sequences).
+PROCEDURAL_SPLIT_SHARES = {"train": 0.60, "val": 0.15, "test": 0.25}
 
 
 @dataclass
@@ -45,16 +48,16 @@ def stable_hash(text: str) -> int:
     return int.from_bytes(hashlib.sha256(text.encode()).digest()[:8], "big") >> 1
 
 
-def hash_split(scene_id: str, seed: int) -> str:
-    """train / val / test in the paper's proportions, a pure function of the scene id and the seed.
-
-    Re-generating or extending a dataset never moves a scene between splits.
-    """
-    total = sum(SPLIT_COUNTS.values())
+def hash_split(scene_id: str, seed: int, shares: dict | None = None) -> str:
+    """train / val / test in the proportions ``shares`` (default: the paper's, ``SPLIT_COUNTS``), a pure
+    function of the scene id and the seed. Re-generating or extending a dataset never moves a scene between
+    splits."""
+    shares = SPLIT_COUNTS if shares is None else shares
+    total = float(sum(shares.values()))
     u = stable_hash(f"split:{seed}:{scene_id}") / float(1 << 63)
-    if u < SPLIT_COUNTS["train"] / total:
+    if u < shares["train"] / total:
         return "train"
-    if u < (SPLIT_COUNTS["train"] + SPLIT_COUNTS["val"]) / total:
+    if u < (shares["train"] + shares["val"]) / total:
         return "val"
     return "test"
 
@@ -64,15 +67,16 @@ class ProceduralSource:
 
     name = "procedural"
 
-    def __init__(self, scenes: int, config=None):
+    def __init__(self, scenes: int, config=None, split_shares: dict | None = None):
         from benchmark.scenes.procedural import ProceduralConfig
 
         self.scenes = scenes
         self.config = config or ProceduralConfig()
+        self.split_shares = dict(PROCEDURAL_SPLIT_SHARES if split_shares is None else split_shares)
         self._renderer = None
 
     def params(self) -> dict:
-        return {"scenes": self.scenes, "procedural": asdict(self.config)}
+        return {"scenes": self.scenes, "split_shares": self.split_shares, "procedural": asdict(self.config)}
 
     def scene_ids(self) -> list[str]:
         return [f"proc-{i:06d}" for i in range(self.scenes)]
@@ -89,7 +93,7 @@ class ProceduralSource:
         return SceneImages(scene, out.rgb, out.depth, out.instances)
 
     def split_of(self, scene_id: str, seed: int) -> str:
-        return hash_split(scene_id, seed)
+        return hash_split(scene_id, seed, self.split_shares)
 
     def __getstate__(self):  # the renderer holds a pybullet client: never ship it to a worker
         d = dict(self.__dict__)

@@ -21,11 +21,6 @@ from benchmark.labels.directions import SAMPLE_TICKS
 from benchmark.scenes.geometry import WALL_THICKNESS, wall_slabs, yaw_quaternion
 from benchmark.scenes.model import Scene
 
-# How the simulator's wall slabs close corners (benchmark.scenes.geometry.wall_slabs): "all" lengthens every
-# slab at both ends, which leaves an invisible post at an L's reflex corner that the renderer ("convex") does
-# not draw. Kept until a rebuild is accepted: switching to "convex" changes the physics (and checksum) of
-# procedural L rooms.
-WALL_CORNERS = "all"
 
 
 @dataclass(frozen=True)
@@ -117,7 +112,7 @@ class Simulator:
         self.floor = self._box([0.0, 0.0, floor_z - 0.5], [c.floor_size, c.floor_size, 0.5], 0.0, mass=0.0)
         self.walls = []
         if layout is not None:
-            for slab in wall_slabs(layout, self.scene.camera.position[:2], c.wall_thickness, WALL_CORNERS):
+            for slab in wall_slabs(layout, self.scene.camera.position[:2], c.wall_thickness):
                 self.walls.append(self._box(slab.center, slab.half_extents, slab.yaw, mass=0.0))
         for obj in self.scene.objects:
             mass = 0.0 if obj.immovable else c.mass

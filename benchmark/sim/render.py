@@ -1,8 +1,7 @@
 """Render a scene with pybullet's TinyRenderer (CPU, DIRECT mode): RGB, metric depth and an instance mask.
 
 The only place besides the physics adapter that speaks pybullet. Walls are the slabs of
-:func:`benchmark.scenes.geometry.wall_slabs` (convex corners closed), as the simulator builds them except at an
-L's reflex corner (see ``benchmark.sim.physics.WALL_CORNERS``). A :class:`Renderer` owns its own pybullet
+:func:`benchmark.scenes.geometry.wall_slabs`, exactly as the simulator builds them. A :class:`Renderer` owns its own pybullet
 client, so several renderers (and simulators) live in one process. Its procedural textures are made once,
 when it starts; each :meth:`Renderer.render` call then loads the scene's boxes (as the links of one static
 multi-body: far fewer pybullet calls than one body per box), takes one picture and removes them again, so a
@@ -61,7 +60,7 @@ class RenderConfig:
     diffuse: tuple[float, float] = (0.25, 0.5)  # diffuse coefficient range
     specular: tuple[float, float] = (0.0, 0.1)  # specular coefficient range
     light_tint: float = 0.15  # each light colour channel is 1 - U(0, light_tint)
-    wall_thickness: float = WALL_THICKNESS  # metres; walls: benchmark.scenes.geometry.wall_slabs (corners="convex")
+    wall_thickness: float = WALL_THICKNESS  # metres; walls: benchmark.scenes.geometry.wall_slabs
     ceiling: bool = True  # close the room with a ceiling at layout.ceiling_z (not with shadows: it would shade all)
     open_floor_half_size: float = 15.0  # a scene without a layout stands on a square floor this big, metres
     reset_every: int = 100  # pictures between resets of the pybullet world: removed bodies leave their visual
@@ -241,7 +240,7 @@ class Renderer:
         shadow = int(rng.random() < cfg.shadow_prob)
         center, half, yaw = _floor_box(scene, cfg)
         if lay is not None:
-            for slab in wall_slabs(lay, scene.camera.position[:2], cfg.wall_thickness, corners="convex"):
+            for slab in wall_slabs(lay, scene.camera.position[:2], cfg.wall_thickness):
                 boxes.append((slab.center, slab.half_extents, slab.yaw, wall_rgba, wall_tex, 0))
         boxes.append((center + [floor_z - 0.05], half + [0.05], yaw, floor_rgba, floor_tex, 0))
         if lay is not None and cfg.ceiling and not shadow:  # a ceiling would shadow the whole room

@@ -57,6 +57,7 @@ class RunConfig:
     gradient_clip: float | None = None  # clip the gradient norm at this value (None: no clipping)
     class_weight_power: float = 1.0  # q_t = (1 / frequency) ** power; 1 is the paper's inverse frequency
     # -- schedule of evaluation and checkpoints
+    model_selection: bool = True  # test the checkpoint of best val exact; false: the last weights, no validation
     val_every_n_epochs: int = 1  # validate (and keep the best checkpoint by val exact) every N epochs
     checkpoint_every_n_steps: int = 50  # write last.ckpt every N steps (what --resume continues from)
     # -- execution
@@ -64,6 +65,7 @@ class RunConfig:
     channels_last: bool = False  # NHWC memory format (faster convolutions on recent GPUs)
     accelerator: str = "auto"  # Lightning accelerator ("cpu", "gpu", "auto")
     threads: int | None = None  # torch intra-op threads; None: torch's default (one per core)
+    verify: bool = True  # verify the dataset's files against its checksum before use (--no-verify: skip)
 
     def to_dict(self) -> dict:
         """The flat form (``input_size``, ``batch_size`` ... beside the other keys), in ``KEYS`` order: what
@@ -140,6 +142,15 @@ def _coerce(key: str, value, source: str):
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
             raise ConfigError(f"{source}: {key} must be a number, got {value!r}")
         value = float(value)
+    elif isinstance(default, list):  # train_splits
+        from benchmark.data.format import SPLITS
+
+        if isinstance(value, str):
+            value = [v.strip() for v in value.split(",") if v.strip()]
+        if not isinstance(value, list) or not value or not all(v in SPLITS for v in value) \
+                or len(set(value)) != len(value):
+            raise ConfigError(f"{source}: {key} must be a list of distinct splits from {list(SPLITS)}, got {value!r}")
+        value = list(value)
     elif isinstance(default, dict):
         if not isinstance(value, dict):
             raise ConfigError(f"{source}: {key} must be a mapping, got {value!r}")
@@ -215,24 +226,40 @@ def resolve_config(model: str, profile: str = DEFAULT_PROFILE, overrides: dict |
     if not isinstance(doc, dict) or not set(doc) <= {"description", "defaults", "models"}:
         raise ConfigError(f"{path}: a profile has the top-level keys description, defaults, models; "
                           f"got {sorted(doc) if isinstance(doc, dict) else type(doc).__name__}")
+    from benchmark.registry import model_entry
+
+    entry = model_entry(model)  # UnknownModelError names the known models
     config = RunConfig(profile=profile, model=model)
     apply_mapping(config, doc.get("defaults") or {}, f"{path}: defaults")
     for pattern, values in (doc.get("models") or {}).items():
         if fnmatch.fnmatchcase(model, str(pattern)):
             apply_mapping(config, values or {}, f"{path}: models.{pattern}")
+    if entry.kind == "rule":  # a profile's model_kwargs are network knobs; a rule takes only --set model_kwargs.X
+        config.model_kwargs = {}
     apply_mapping(config, {k: v for k, v in (overrides or {}).items() if v is not None}, "command line")
     for text in sets:
         key, value = parse_override(text)
         apply_mapping(config, {key: value}, f"--set {text}")
     config.profile, config.model = profile, model
     if str(config.pretrained).lower() != "none":
-        from benchmark.registry import model_entry
-
-        for key, value in model_entry(model).pretrained_kwargs.items():  # e.g. a narrowed fc6 / fc7 back to 4096
+        for key, value in entry.pretrained_kwargs.items():  # e.g. a narrowed fc6 / fc7 back to 4096
             if key in config.model_kwargs:
                 config.model_kwargs[key] = value
     check_config(config)
+    if entry.kind == "rule":
+        _check_rule_kwargs(entry, config.model_kwargs)
     return config
+
+
+def _check_rule_kwargs(entry, kwargs: dict) -> None:
+    """ConfigError naming a keyword the rule's constructor does not take (before any run is created)."""
+    import inspect
+
+    try:
+        inspect.signature(entry.factory).bind(seed=0, **kwargs, **({"data_dir": "."} if getattr(
+            entry.factory, "needs_data_dir", False) else {}))
+    except TypeError as e:
+        raise ConfigError(f"model {entry.name!r}: bad model_kwargs {kwargs} ({e})") from None
 
 
 def check_config(config: RunConfig) -> None:
@@ -246,6 +273,11 @@ def check_config(config: RunConfig) -> None:
         raise ConfigError("lr and lr_final must be positive")
     if config.val_every_n_epochs < 1 or config.checkpoint_every_n_steps < 1:
         raise ConfigError("val_every_n_epochs and checkpoint_every_n_steps must be >= 1")
+    if "test" in config.train_splits:
+        raise ConfigError("train_splits may not hold the test split")
+    if config.model_selection and "val" in config.train_splits:
+        raise ConfigError("train_splits holds val, so val cannot select the model: set model_selection=false "
+                          "(the paper's protocol: train + val, a fixed number of iterations, the last weights)")
 
 
 def config_yaml(config: RunConfig) -> str:

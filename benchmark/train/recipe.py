@@ -222,15 +222,16 @@ def build_trainer(config: RunConfig, run_dir: Path | None, callbacks=(), progres
         ckpt_dir = Path(run_dir) / "checkpoints"
         cbs.append(ModelCheckpoint(dirpath=ckpt_dir, filename="last", every_n_train_steps=config.checkpoint_every_n_steps,
                                    save_top_k=1, monitor=None, enable_version_counter=False, save_on_train_epoch_end=False))
-        cbs.append(ModelCheckpoint(dirpath=ckpt_dir, filename="best", monitor="val/exact", mode="max", save_top_k=1,
-                                   save_weights_only=True, enable_version_counter=False))
+        if config.model_selection:  # else no validation: the run tests its last weights (the paper's protocol)
+            cbs.append(ModelCheckpoint(dirpath=ckpt_dir, filename="best", monitor="val/exact", mode="max",
+                                       save_top_k=1, save_weights_only=True, enable_version_counter=False))
     kwargs = dict(
         max_steps=config.max_steps, max_epochs=-1, accelerator=config.accelerator, devices=1,
         precision=config.precision, deterministic="warn", logger=False, callbacks=cbs,
         enable_checkpointing=run_dir is not None, enable_progress_bar=bar, enable_model_summary=False,
         check_val_every_n_epoch=config.val_every_n_epochs, num_sanity_val_steps=0,
         gradient_clip_val=config.gradient_clip, default_root_dir=str(run_dir) if run_dir else None,
-        use_distributed_sampler=False,
+        use_distributed_sampler=False, limit_val_batches=None if config.model_selection else 0,
     )
     kwargs.update(overrides)
     return pl.Trainer(**kwargs)

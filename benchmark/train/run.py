@@ -24,7 +24,6 @@ import numpy as np
 
 from benchmark.data.format import load_manifest
 from benchmark.errors import CheckpointError
-from benchmark.eval.predictions import SUMMARY_KEYS
 from benchmark.files.atomic import write_json, write_text
 from benchmark.train.config import RunConfig, config_yaml, flat_params
 
@@ -39,19 +38,21 @@ class RunResult:
     tracking_uri: str
     config: RunConfig
     metrics: dict  # test metrics of the model (evaluator keys)
-    baseline: dict  # test metrics of the most-frequent-sequence baseline
+    floors: dict  # {rule name: test metrics} of the floor rules (benchmark.eval.rules.FLOORS), same pushes
     global_step: int
     wall_s: float
     artifacts: list[str] = field(default_factory=list)
 
     def table(self):
-        """Test metrics (%) of the model beside the most-frequent-sequence baseline, a pandas DataFrame."""
-        import pandas as pd
+        """Test metrics (%) of the model beside the floor rules, a pandas DataFrame."""
+        from benchmark.eval.predictions import summary_table
 
-        rows = {k: [100.0 * self.metrics[k], 100.0 * self.baseline[k]] for k in SUMMARY_KEYS}
-        df = pd.DataFrame.from_dict(rows, orient="index", columns=[self.config.model, "most-frequent"])
-        df.index.name = f"test (%), n={self.metrics['n']}"
-        return df.round(2)
+        return summary_table({self.config.model: self.metrics,
+                              **{k: v for k, v in self.floors.items() if k != self.config.model}})
+
+    def below_floor(self) -> list[str]:
+        """The floor rules whose test exact accuracy is higher than the model's."""
+        return [k for k, m in self.floors.items() if k != self.config.model and m["exact"] > self.metrics["exact"]]
 
 
 def log(message: str) -> None:
@@ -159,9 +160,13 @@ def run_experiment(config: RunConfig, *, tracking_uri: str | None = None, runs_d
 
     quiet_backends()
 
+    from benchmark.data.verify import verify_dataset
+    from benchmark.registry import model_entry
+
     runs_dir = Path(runs_dir)
+    kind = model_entry(config.model).kind  # UnknownModelError before anything is created
     data = ensure_dataset(config, progress)
-    manifest = load_manifest(data)
+    manifest = verify_dataset(data) if config.verify else load_manifest(data)
     uri = resolve_tracking_uri(tracking_uri, runs_dir)
     if uri.startswith("sqlite:///"):
         Path(uri[len("sqlite:///"):]).parent.mkdir(parents=True, exist_ok=True)
@@ -172,8 +177,13 @@ def run_experiment(config: RunConfig, *, tracking_uri: str | None = None, runs_d
     log(f"MLflow run {run_id} ({uri}); run folder {run_dir}")
     status = "FAILED"
     try:
-        result = _train_and_test(config, tracker, run_id, run_dir, data, manifest, resume_ckpt, progress,
-                                 [MlflowCallback(tracker), *callbacks], trainer_overrides or {}, t0)
+        if kind == "rule":
+            if resume_ckpt is not None:
+                raise CheckpointError(f"--resume: {config.model!r} is a rule (fitted in seconds): run it again")
+            result = _fit_and_test(config, tracker, run_id, run_dir, data, manifest, t0)
+        else:
+            result = _train_and_test(config, tracker, run_id, run_dir, data, manifest, resume_ckpt, progress,
+                                     [MlflowCallback(tracker), *callbacks], trainer_overrides or {}, t0)
         status = "FINISHED"
         return result
     except KeyboardInterrupt:
@@ -183,25 +193,90 @@ def run_experiment(config: RunConfig, *, tracking_uri: str | None = None, runs_d
         tracker.end(status)
 
 
+def _split_tables(data: Path, config: RunConfig):
+    """(training table: the config's train_splits, validation table, test table) of the dataset."""
+    from benchmark.data.format import load_pushes
+
+    table = load_pushes(data)
+    return (table[table["split"].isin(config.train_splits)].reset_index(drop=True),
+            table[table["split"] == "val"].reset_index(drop=True),
+            table[table["split"] == "test"].reset_index(drop=True))
+
+
+def _start_outputs(config, tracker, run_dir, data, manifest, resume_ckpt, counts: dict) -> None:
+    """The run folder, its config.yaml, and (for a new run) the params, the split sizes and the provenance tags."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    write_text(run_dir / "config.yaml", config_yaml(config))
+    if resume_ckpt is None:
+        tracker.log_params({**flat_params(config), **{k: str(v) for k, v in counts.items()}})
+        tracker.set_tags(_provenance_tags(config, manifest, data, run_dir))
+        tracker.log_artifact(run_dir / "config.yaml")
+
+
+def _finish(config, tracker, run_id, run_dir, data, test, preds, step: int, t0, extra=()) -> RunResult:
+    """Evaluate ``preds`` (test-table order) beside the floors; write and log metrics, predictions, figures."""
+    from benchmark.data.format import labels_of
+    from benchmark.eval.metrics import evaluate
+    from benchmark.eval.rules import score_floors
+
+    train, _, _ = _split_tables(data, config)
+    truth = labels_of(test)
+    metrics = evaluate(truth, preds, test["category"].to_numpy())
+    floors = score_floors(train, test, config.seed, data)
+    artifacts = [*_write_outputs(run_dir, config, data, test, preds, metrics, floors), *extra]
+    tracker.log_metrics({f"test/{k}": v for k, v in metrics.items()}, step=step)
+    for name, m in floors.items():
+        tracker.log_metrics({f"floor/{name}/{k}": v for k, v in m.items()}, step=step)
+    tracker.log_metrics({"global_step": step}, step=step)
+    for path, folder in artifacts:
+        tracker.log_artifact(path, folder)
+    wall = time.perf_counter() - t0
+    tracker.log_metrics({"wall_s": wall}, step=step)
+    result = RunResult(run_id, run_dir, tracker.uri, config, metrics, floors, step, wall,
+                       [f"{folder}/{Path(p).name}" for p, folder in artifacts])
+    below = result.below_floor()
+    tracker.set_tags({"forscene.below_floor": ",".join(below) or "none"})
+    return result
+
+
+def _fit_and_test(config, tracker, run_id, run_dir, data, manifest, t0) -> RunResult:
+    """A rule: fit on the training split(s) in seconds, predict the test split, evaluate and log as any run."""
+    from benchmark.files.atomic import write_json
+    from benchmark.eval.rules import fit_predict
+
+    train, val, test = _split_tables(data, config)
+    _start_outputs(config, tracker, run_dir, data, manifest, None,
+                   {"n_train": len(train), "n_val": len(val), "n_test": len(test)})
+    log(f"fitting rule {config.model} on {len(train)} pushes ({', '.join(config.train_splits)}), "
+        f"predicting {len(test)} test pushes")
+    rule, preds = fit_predict(config.model, train, test, config.seed, data, config.model_kwargs)
+    extra = [(write_json(run_dir / "model" / "rule_state.json", {"model": config.model, **rule.state()}), "model")]
+    if hasattr(rule, "curve"):  # the physics oracle: exact accuracy against the geometric noise
+        from benchmark.data.format import labels_of
+        from benchmark.eval.figures import noise_curve_figure
+
+        curve = rule.curve(test, labels_of(test))
+        for noise, exact in curve.items():
+            tracker.log_metrics({f"oracle/exact_at_noise_cm/{100 * noise:g}": exact}, step=0)
+        extra.append((write_json(run_dir / "metrics" / "noise_curve.json",
+                                 {f"{100 * n:g}": v for n, v in curve.items()}), "metrics"))
+        extra.append((noise_curve_figure(curve, run_dir / "figures" / "oracle_noise_curve.png"), "figures"))
+    return _finish(config, tracker, run_id, run_dir, data, test, preds, 0, t0, extra)
+
+
 def _train_and_test(config, tracker, run_id, run_dir, data, manifest, resume_ckpt, progress, callbacks,
                     trainer_overrides, t0) -> RunResult:
     import torch
 
-    from benchmark.eval.metrics import evaluate, most_frequent_sequence_baseline
     from benchmark.inputs.datamodule import ForSceneDataModule
     from benchmark.train.recipe import build_trainer, make_recipe, needs_depth, set_determinism
-
-    run_dir.mkdir(parents=True, exist_ok=True)
-    write_text(run_dir / "config.yaml", config_yaml(config))
-    if resume_ckpt is None:
-        tracker.log_params(flat_params(config))
-        tracker.set_tags(_provenance_tags(config, manifest, data, run_dir))
-        tracker.log_artifact(run_dir / "config.yaml")
 
     set_determinism(config.seed, config.threads)
     dm = ForSceneDataModule(data, replace(config.input, depth=needs_depth(config.model)))  # depth: the model's contract
     dm.prepare_data()
     dm.setup("fit")
+    _start_outputs(config, tracker, run_dir, data, manifest, resume_ckpt,
+                   {f"n_{s}": len(dm.splits[s]) for s in ("train", "val", "test")})
     weights = dm.class_weights(config.class_weight_power)
     recipe = make_recipe(config, weights, pretrained="none" if resume_ckpt is not None else None)
     trainer = build_trainer(config, run_dir, callbacks=callbacks, progress=progress, **trainer_overrides)
@@ -219,46 +294,33 @@ def _train_and_test(config, tracker, run_id, run_dir, data, manifest, resume_ckp
     rows = torch.cat([b["row"] for b in batches])
     preds = torch.cat([b["pred"] for b in batches])[torch.argsort(rows)].numpy()  # (N, 6) in test-table order
 
-    test = dm.splits["test"]
-    truth = test.labels
-    categories = test.table["category"].to_numpy()
-    metrics = evaluate(truth, preds, categories)
-    baseline_preds = most_frequent_sequence_baseline(dm.train_labels(), len(truth))
-    baseline = evaluate(truth, baseline_preds, categories)
-
-    artifacts = _write_outputs(run_dir, config, dm, test, preds, metrics, baseline, best)
-    tracker.log_metrics({f"test/{k}": v for k, v in metrics.items()}, step=global_step)
-    tracker.log_metrics({f"baseline/{k}": v for k, v in baseline.items()}, step=global_step)
-    tracker.log_metrics({"global_step": global_step}, step=global_step)
-    for path, folder in artifacts:
-        tracker.log_artifact(path, folder)
-    wall = time.perf_counter() - t0
-    tracker.log_metrics({"wall_s": wall}, step=global_step)
-    return RunResult(run_id, run_dir, tracker.uri, config, metrics, baseline, global_step, wall,
-                     [f"{folder}/{Path(p).name}" for p, folder in artifacts])
+    return _finish(config, tracker, run_id, run_dir, data, dm.splits["test"].table, preds, global_step, t0,
+                   [(best, "checkpoints")])
 
 
-def _write_outputs(run_dir: Path, config, dm, test, preds, metrics, baseline, best) -> list[tuple[Path, str]]:
+def _write_outputs(run_dir: Path, config, data: Path, test, preds, metrics, floors) -> list[tuple[Path, str]]:
     """Predictions table, metrics JSON and figures in the run folder; (path, artifact folder) pairs."""
+    from benchmark.data.format import labels_of
     from benchmark.eval.figures import Sample, pick_samples, relaxed_curves, sample_grid
     from benchmark.eval.predictions import write_predictions
     from benchmark.files.images import read_rgb
 
-    pred_path = write_predictions(run_dir / "predictions" / "test_predictions.parquet", test.table, preds)
-    metrics_path = write_json(run_dir / "metrics" / "test_metrics.json",
-                              {"model": metrics, "most_frequent_baseline": baseline})
+    truth = labels_of(test)
+    pred_path = write_predictions(run_dir / "predictions" / "test_predictions.parquet", test, preds)
+    metrics_path = write_json(run_dir / "metrics" / "test_metrics.json", {"model": metrics, "floors": floors})
     out = [(pred_path, "predictions"), (metrics_path, "metrics")]
 
     fig_dir = run_dir / "figures"
-    fig5a, fig5b = relaxed_curves({config.model: metrics, "most frequent sequence": baseline}, fig_dir)
-    rows = pick_samples(test.labels, preds, FIG6_SAMPLES, np.random.default_rng(config.seed))
+    fig5a, fig5b = relaxed_curves({config.model: metrics, **{k: v for k, v in floors.items() if k != config.model}},
+                                  fig_dir)
+    rows = pick_samples(truth, preds, FIG6_SAMPLES, np.random.default_rng(config.seed))
     samples = []
     for i in rows:
-        r = test.table.iloc[int(i)]
-        samples.append(Sample(read_rgb(dm.data_dir / r.rgb_path), (r.box_x0, r.box_y0, r.box_x1, r.box_y1),
+        r = test.iloc[int(i)]
+        samples.append(Sample(read_rgb(data / r.rgb_path), (r.box_x0, r.box_y0, r.box_x1, r.box_y1),
                               (float(r.impact_u) + 0.5, float(r.impact_v) + 0.5), float(r.azimuth_deg),
-                              float(r.level), float(r.n_levels), preds[i], test.labels[i],
-                              f"{r.category} (level {r.level}) {r.push_id}"))
+                              float(np.hypot(r.force_x, r.force_y)), preds[i], truth[i],
+                              f"{r.category} (|J| {np.hypot(r.force_x, r.force_y):.2f} N s) {r.push_id}"))
     fig6 = sample_grid(samples, fig_dir / "fig6_samples.png")
-    out += [(fig5a, "figures"), (fig5b, "figures"), (fig6, "figures"), (best, "checkpoints")]
+    out += [(fig5a, "figures"), (fig5b, "figures"), (fig6, "figures")]
     return out

@@ -32,7 +32,7 @@ import numpy as np
 
 from benchmark.scenes.geometry import Footprint, separating_axis, wall_slabs
 from benchmark.scenes.model import Box, Scene, SceneObject
-from benchmark.sim.physics import WALL_CORNERS, PhysicsConfig
+from benchmark.sim.physics import PhysicsConfig
 
 
 @dataclass(frozen=True)
@@ -104,7 +104,7 @@ def apply_support(scene: Scene, config: SupportConfig = SupportConfig(),
                 counts["held_in_place"] += 1
 
     # 3. walls: move movable boxes out of the wall slabs, carrying what rests on them
-    walls = [Footprint.of(w) for w in wall_slabs(layout, scene.camera.position[:2], wall_thickness, WALL_CORNERS)]
+    walls = [Footprint.of(w) for w in wall_slabs(layout, scene.camera.position[:2], wall_thickness)]
     by_id = {o.id: o for o in objects}
 
     def carried(oid: int) -> list[SceneObject]:

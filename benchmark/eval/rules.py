@@ -1,0 +1,51 @@
+"""Rules in a run: fit a registered rule on the training split, predict the test split; the floors of every run.
+
+A rule (``benchmark.registry.register_rule``) is built as ``cls(seed=..., **model_kwargs)`` (plus
+``data_dir=...`` when it reads the scenes), fitted on the push table of the training split(s) and asked for
+the test split's ``(N, 6)`` predictions. :func:`score_floors` runs the floor rules ``FLOORS`` beside every run
+(network or rule), so each printed number stands next to what a trivial rule scores on the same test pushes.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from benchmark.errors import ConfigError
+
+FLOORS = ("most_frequent", "force_direction")  # rules printed and logged beside every run
+
+
+def build_rule(name: str, seed: int, data_dir: Path, kwargs: dict | None = None):
+    """The registered rule ``name`` with ``kwargs``; ConfigError names bad kwargs."""
+    from benchmark.registry import model_entry
+
+    cls = model_entry(name).factory
+    kwargs = dict(kwargs or {})
+    if getattr(cls, "needs_data_dir", False):
+        kwargs["data_dir"] = str(data_dir)
+    try:
+        return cls(seed=seed, **kwargs)
+    except TypeError as e:
+        raise ConfigError(f"model {name!r}: bad model_kwargs {kwargs} ({e})") from None
+    except ValueError as e:
+        raise ConfigError(f"model {name!r}: {e}") from None
+
+
+def fit_predict(name: str, train, test, seed: int, data_dir: Path, kwargs: dict | None = None):
+    """(fitted rule, (N_test, 6) int64 predictions in ``test`` row order)."""
+    rule = build_rule(name, seed, data_dir, kwargs).fit(train)
+    preds = np.asarray(rule.predict(test), dtype=np.int64)
+    if preds.shape != (len(test), 6):
+        raise RuntimeError(f"rule {name!r} predicted shape {preds.shape}, expected ({len(test)}, 6)")
+    return rule, preds
+
+
+def score_floors(train, test, seed: int, data_dir: Path) -> dict[str, dict]:
+    """Metrics of each floor rule on ``test`` (fitted on ``train``): ``{name: evaluator dict}``."""
+    from benchmark.data.format import labels_of
+    from benchmark.eval.metrics import evaluate
+
+    truth, categories = labels_of(test), test["category"].to_numpy()
+    return {name: evaluate(truth, fit_predict(name, train, test, seed, data_dir)[1], categories) for name in FLOORS}
