@@ -24,3 +24,4 @@ bench: $(STAMP)
 	$(BIN)/python speed/bench_sunrgbd.py
 	$(BIN)/python speed/bench_evaluator.py
 	$(BIN)/python speed/bench_training.py
+	$(BIN)/python speed/bench_nn.py

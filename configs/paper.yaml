@@ -7,7 +7,11 @@ description: >
   Input 227 px for AlexNet as the authors' released code; 224 px for ResNet-18 (its native size). Momentum
   0.9 and weight decay 5e-4 are Caffe's AlexNet values (the paper does not give them). For speed on a recent
   GPU add --set precision=bf16-mixed --set channels_last=true (not the paper's setting).
+  Protocol as the paper and the released code (data_trainval, 15k iterations): train on train + val for a fixed
+  number of iterations, no model selection, test the last weights once.
 defaults:
+  train_splits: [train, val]
+  model_selection: false
   pretrained: imagenet
   optimizer: sgd
   lr: 1.0e-2

@@ -1,13 +1,17 @@
 description: >
   The built-in default: a few minutes on a 2-core CPU on the default dataset (200 procedural scenes, about
-  1,300 training pushes). It departs from the paper's recipe (configs/paper.yaml) where a few hundred CPU
+  3,500 training pushes). It departs from the paper's recipe (configs/paper.yaml) where a few hundred CPU
   steps from scratch need it, each measured on the default dataset (val exact; most-frequent baseline 10-14%):
   * 64 px input (the smallest AlexNet's pooling stack accepts is 63), fc6/fc7 512 wide and 256 RNN hidden
     units instead of 4096 / 1000, no ImageNet init;
-  * the force blob widened to sigma = 2 input px (force_sigma_min_px): REFERENCE.md's 5 px at 640 px source
-    is 0.5 px at 64 px, a one-pixel dot whose colour the from-scratch force tower learns slowly and overfits
-    (val exact 11-14% after 600 steps; 22-24% with sigma 2 px after 300-400 steps, earlier dataset build);
-  * AdamW instead of SGD (SGD from scratch does not start learning within this budget);
+  * the force blob widened to sigma = 6 input px (force_sigma_min_px): REFERENCE.md's 5 px at 640 px source
+    is 0.5 px at 64 px, a one-pixel dot whose colour the from-scratch force tower learns slowly. Measured with
+    the force tower alone learning the azimuth class (dataset format 1, 300 AdamW steps, lr 1e-3): 61% val
+    accuracy at sigma 2 px, 74% at 6 px;
+  * AdamW instead of SGD (SGD from scratch does not start learning within this budget), lr 3e-4 -> 1e-4
+    (the same force-tower probe: 85% at lr 3e-4, 66% at 3e-3, 74% at 1e-3);
+  * 800 steps (format 2 default dataset, resnet_depth, val exact: 24.3% at step 436, 27.7% at 872, 29.2%
+    at 1090; test exact 29.4% after 1500 steps, still below the force_direction rule's 35.3%);
   * W0 and the I-block of W drawn from N(0, 0.02) instead of N(0, 0.001) (with 0.001 the towers get almost
     no gradient in the first hundreds of steps);
   * mirror augmentation (hflip): a random half of each training batch seen in a mirror (image, box, impact
@@ -18,14 +22,14 @@ description: >
     (0% val exact after 200 steps).
 defaults:
   input_size: 64
-  force_sigma_min_px: 2.0
+  force_sigma_min_px: 6.0
   hflip: true
   batch_size: 32
   eval_batch_size: 256
-  max_steps: 400
+  max_steps: 800
   optimizer: adamw
-  lr: 1.0e-3
-  lr_final: 3.0e-4
+  lr: 3.0e-4
+  lr_final: 1.0e-4
   momentum: 0.9
   weight_decay: 1.0e-4
   class_weight_power: 0.0

@@ -72,7 +72,10 @@ def test_corrupt_image_file(capsys, in_tmp, tiny_dataset):
     victim = load_pushes(copy)["rgb_path"].iloc[-1]
     (copy / victim).write_bytes(b"not a png at all")
     rc, _, err = run_cli(capsys, "run", "--model", "alexnet", "--data", copy, "--max-steps", "1", "--no-progress", *SETS)
-    assert rc == 2 and victim in err and "cannot decode image" in err
+    assert rc == 2 and victim in err and "edited" in err  # the dataset check names the file before training
+    rc, _, err = run_cli(capsys, "run", "--model", "alexnet", "--data", copy, "--max-steps", "1", "--no-progress",
+                         "--no-verify", *SETS)
+    assert rc == 2 and victim in err and "cannot decode image" in err  # unverified, decoding still names it
 
 
 def test_offline_imagenet_weights_say_how_to_pass_a_file(capsys, in_tmp, tiny_dataset, offline):
@@ -123,7 +126,7 @@ def test_evaluate_scores_a_csv_file(capsys, tmp_path, tiny_dataset, test_split):
     assert rc == 0
     metrics = json.loads(out.strip().splitlines()[-1])
     assert metrics["exact"] == 1.0 and metrics["n"] == len(test_split)
-    assert "most-frequent" in out and "exact_moving" in out
+    assert "most_frequent" in out and "force_direction" in out and "exact_moving" in out
 
 
 def test_evaluate_reproduces_the_runs_test_metrics(capsys, tiny_run, tiny_dataset):

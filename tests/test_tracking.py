@@ -27,7 +27,7 @@ def test_cli_prints_the_table_and_the_run_id(run):
     _, r, info = run
     out = info["stdout"]
     assert f"MLflow run id: {r.info.run_id}" in out
-    for row in ("exact", "exact_moving", "knear_1", "edit_1", "most-frequent", "resnet_depth"):
+    for row in ("exact", "exact_moving", "knear_1", "edit_1", "most_frequent", "force_direction", "resnet_depth"):
         assert row in out
     assert r.info.status == "FINISHED"
 
@@ -39,6 +39,14 @@ def test_run_holds_the_resolved_config_as_params(run):
     assert p["max_steps"] == "6" and p["input_size"] == "64" and p["batch_size"] == "16"
     assert p["model_kwargs.hidden"] == "32" and p["model_kwargs.fc_width"] == "64"
     assert {"lr", "lr_final", "optimizer", "class_weight_power", "pretrained"} <= set(p)
+
+
+def test_run_records_the_pushes_it_used(run, tiny_dataset):
+    from benchmark.data.format import load_pushes
+
+    _, r, _ = run
+    counts = load_pushes(tiny_dataset)["split"].value_counts()  # counted here from the table, not by the run
+    assert [r.data.params[f"n_{s}"] for s in ("train", "val", "test")] == [str(counts[s]) for s in ("train", "val", "test")]
 
 
 def test_run_holds_the_provenance_tags(run, tiny_dataset):
@@ -59,7 +67,7 @@ def test_run_holds_per_epoch_and_final_metrics(run):
     assert len(train_loss) >= 2 and len({h.step for h in train_loss}) == len(train_loss)  # one per epoch
     assert len(client.get_metric_history(r.info.run_id, "val/exact")) >= 2
     for key in ("test/exact", "test/exact_moving", "test/knear_4", "test/edit_5", "test/exact_ci_low", "test/n",
-                "baseline/exact"):
+                "floor/most_frequent/exact", "floor/force_direction/exact"):
         assert key in m
     assert 0.0 <= m["test/exact"] <= 1.0 and m["global_step"] == 6
     assert any(k.startswith("test/exact_cat/") for k in m)

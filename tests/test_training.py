@@ -53,6 +53,28 @@ def test_paper_profile_is_the_papers_recipe(model, size, batch, steps):
     assert (c.input_size, c.batch_size, c.max_steps) == (size, batch, steps)
     assert (c.optimizer, c.lr, c.lr_final, c.pretrained) == ("sgd", 1e-2, 1e-4, "imagenet")
     assert c.class_weight_power == 1.0 and c.model_kwargs == {}  # full-size network, inverse frequency
+    assert c.train_splits == ["train", "val"] and c.model_selection is False  # data_trainval, no selection
+
+
+def test_val_cannot_both_train_and_select(tiny_dataset):
+    with pytest.raises(ConfigError, match="cannot select the model"):
+        resolve_config("alexnet", "quick", sets=["train_splits=[train, val]"])
+    with pytest.raises(ConfigError, match="test split"):
+        resolve_config("alexnet", "paper", sets=["train_splits=[train, test]"])
+    with pytest.raises(ConfigError, match="list of distinct splits"):
+        resolve_config("alexnet", "quick", sets=["train_splits=[train, trian]"])
+
+
+def test_train_val_protocol_trains_on_both_splits(tiny_dataset):
+    from benchmark.data.format import load_pushes
+
+    c = resolve_config("alexnet", "quick", {"data": str(tiny_dataset)}, ["train_splits=[train, val]", "model_selection=false"])
+    dm = ForSceneDataModule(tiny_dataset, c.input)
+    dm.setup("fit")
+    counts = load_pushes(tiny_dataset)["split"].value_counts()
+    assert len(dm.splits["train"]) == counts["train"] + counts["val"] and len(dm.splits["test"]) == counts["test"]
+    trainer = build_trainer(c, None, progress=False)
+    assert trainer.limit_val_batches == 0  # no validation: the last weights are tested
 
 
 def test_overrides_win_in_order(tmp_path):

@@ -1,0 +1,1 @@
+"""Stage 4, data: the on-disk format and its readers (format), the builder (build), verification, info and show."""

@@ -1,0 +1,1 @@
+"""Stage 8, evaluation: the metrics, predictions files, the rule floors of every run, and the figures."""

@@ -1,0 +1,1 @@
+"""Stage 2, simulation: the pybullet adapter (physics) and the TinyRenderer (RGB, depth, instances)."""
