@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
 NETWORKS = ("resnet_depth", "resnet", "alexnet_depth", "alexnet")
 RULES = ("chance", "most_frequent", "force_direction", "force_lookup", "physics_oracle")
