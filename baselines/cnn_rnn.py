@@ -28,7 +28,7 @@ from torch import nn
 
 from benchmark.labels.directions import terminate
 from benchmark.registry import register_model
-from baselines.towers import ALEXNET_FC_WIDTH, EXTRA_CHANNEL_STD, ForceTower, ImageTower
+from baselines.towers import ALEXNET_FC_WIDTH, EXTRA_CHANNEL_STD, ForceTower, ImageTower, force_tower_init
 from benchmark.labels.directions import NUM_CLASSES, SEQUENCE_LENGTH
 
 
@@ -50,14 +50,8 @@ class CnnRnnConfig:
         return 5 if self.depth else 4
 
     def resolved_force_pretrained(self) -> str:
-        if self.force_pretrained is not None:
-            return self.force_pretrained
-        if str(self.pretrained).lower() in ("none", "imagenet") or self.image_tower == "alexnet":
-            return self.pretrained  # the same ImageNet AlexNet / the same AlexNet state dict file
-        raise ValueError(
-            f"pretrained={self.pretrained!r} is a {self.image_tower} state dict, which does not fit the force "
-            "tower (AlexNet): set force_pretrained to an AlexNet state dict path, 'imagenet' or 'none'"
-        )
+        """The force tower's init (``baselines.towers.force_tower_init``)."""
+        return force_tower_init(self.image_tower, self.pretrained, self.force_pretrained)
 
 
 class CnnRnn(nn.Module):

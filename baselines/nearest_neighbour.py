@@ -33,13 +33,13 @@ Nothing is registered here yet; :data:`REGISTRATION` says what to register.
 
 from __future__ import annotations
 
-import hashlib
 import math
 import zipfile
 from pathlib import Path
 
 import numpy as np
 
+from benchmark.data.format import sha256_file
 from benchmark.errors import CheckpointError
 from benchmark.files.atomic import atomic_path
 
@@ -233,11 +233,11 @@ class HashedNeighbours:
         folder.mkdir(parents=True, exist_ok=True)
         with atomic_path(folder / INDEX_FILE) as tmp:
             faiss.write_index_binary(self.multihash, str(tmp))
-        digests = {"index_sha256": _sha256(folder / INDEX_FILE)}
+        digests = {"index_sha256": sha256_file(folder / INDEX_FILE)}
         if self.cosine is not None:
             with atomic_path(folder / COSINE_FILE) as tmp:
                 faiss.write_index(self.cosine, str(tmp))
-            digests["cosine_sha256"] = _sha256(folder / COSINE_FILE)
+            digests["cosine_sha256"] = sha256_file(folder / COSINE_FILE)
         with atomic_path(folder / META_FILE) as tmp:  # tmp ends in .npz, so np.savez keeps its name
             np.savez(
                 tmp, format_version=FORMAT_VERSION, medians=self.medians, labels=self.labels,
@@ -266,7 +266,7 @@ class HashedNeighbours:
             raise CheckpointError(f"nearest-neighbour metadata {meta_path} is unreadable or incomplete: {err}") from err
         if version != FORMAT_VERSION:
             raise CheckpointError(f"{meta_path}: format version {version}, this code reads {FORMAT_VERSION}")
-        if _sha256(index_path) != index_sha:
+        if sha256_file(index_path) != index_sha:
             raise CheckpointError(f"{index_path} does not match {meta_path} (checksum differs): corrupt or replaced")
         try:
             multihash = faiss.read_index_binary(str(index_path))
@@ -279,7 +279,7 @@ class HashedNeighbours:
             cosine_path = folder / COSINE_FILE
             if not cosine_path.is_file():
                 raise CheckpointError(f"nearest-neighbour index file missing: {cosine_path}")
-            if _sha256(cosine_path) != str(meta["cosine_sha256"]):
+            if sha256_file(cosine_path) != str(meta["cosine_sha256"]):
                 raise CheckpointError(f"{cosine_path} does not match {meta_path} (checksum differs): corrupt or replaced")
             try:
                 cosine = faiss.read_index(str(cosine_path))
@@ -291,13 +291,6 @@ class HashedNeighbours:
         except ValueError as err:
             raise CheckpointError(f"the index in {folder} is inconsistent: {err}") from err
 
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 # What the lead registers (with benchmark.registry.register_model). This baseline has no trainable network:

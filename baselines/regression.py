@@ -33,7 +33,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from baselines.towers import ALEXNET_FC_WIDTH, EXTRA_CHANNEL_STD, ForceTower, ImageTower
+from baselines.towers import ALEXNET_FC_WIDTH, EXTRA_CHANNEL_STD, ForceTower, ImageTower, force_tower_init
 from benchmark.labels.directions import (
     DEFAULT_STOP_SPEED,
     SEQUENCE_LENGTH,
@@ -62,15 +62,8 @@ class RegressionConfig:
         return 5 if self.depth else 4
 
     def resolved_force_pretrained(self) -> str:
-        """The force tower's init, by the rule of ``CnnRnnConfig.resolved_force_pretrained``."""
-        if self.force_pretrained is not None:
-            return self.force_pretrained
-        if str(self.pretrained).lower() in ("none", "imagenet") or self.image_tower == "alexnet":
-            return self.pretrained
-        raise ValueError(
-            f"pretrained={self.pretrained!r} is a {self.image_tower} state dict, which does not fit the force "
-            "tower (AlexNet): set force_pretrained to an AlexNet state dict path, 'imagenet' or 'none'"
-        )
+        """The force tower's init (``baselines.towers.force_tower_init``)."""
+        return force_tower_init(self.image_tower, self.pretrained, self.force_pretrained)
 
 
 class RegressionNet(nn.Module):

@@ -202,3 +202,17 @@ class ForceTower(ImageTower):
 
     def __init__(self, pretrained: str | None = "none", fc_width: int = ALEXNET_FC_WIDTH):
         super().__init__("alexnet", 3, pretrained, fc_width)
+
+
+def force_tower_init(image_tower: str, pretrained: str, force_pretrained: str | None) -> str:
+    """The force tower's (AlexNet) init: ``force_pretrained`` if given, else the image tower's when it fits
+    (none, imagenet, or an AlexNet state dict); ValueError for a ResNet-18 state dict."""
+    if force_pretrained is not None:
+        return force_pretrained
+    if str(pretrained).lower() in ("none", "imagenet") or image_tower == "alexnet":
+        return pretrained  # the same ImageNet AlexNet / the same AlexNet state dict file
+    raise ValueError(
+        f"pretrained={pretrained!r} is a {image_tower} state dict, which does not fit the force "
+        "tower (AlexNet): set force_pretrained to an AlexNet state dict path, 'imagenet' or 'none'"
+    )
+
