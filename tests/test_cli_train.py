@@ -211,3 +211,23 @@ def test_default_dataset_is_built_on_first_use(capsys, in_tmp):
     rc, _, err = run_cli(capsys, "run", "--model", "alexnet", "--no-progress", *SETS, "--set", "default_scenes=3")
     assert (in_tmp / "data" / "forscene-procedural" / "manifest.json").is_file()
     assert rc == 2 and "val split has no pushes" in err
+
+
+def test_predict_never_runs_code_from_a_checkpoint(capsys, tmp_path, tiny_dataset, test_split):
+    import os
+    import pickle
+
+    marker = tmp_path / "pwned"
+
+    class Evil:
+        def __reduce__(self):
+            return (os.system, (f"touch {marker}",))
+
+    evil = tmp_path / "evil.ckpt"
+    evil.write_bytes(pickle.dumps({"state_dict": Evil(), "hyper_parameters": {"config": {}}}))
+    r = test_split.iloc[0]
+    rc, _, err = run_cli(capsys, "predict", "--checkpoint", evil, "--image", tiny_dataset / r.rgb_path,
+                         "--box", "10,10,50,60", "--point", "20,20", "--azimuth", "45", "--impulse", "0.5",
+                         "--out", tmp_path / "x.png")
+    assert rc == 2 and "evil.ckpt" in err and "weights-only" in err and "Traceback" not in err
+    assert not marker.exists() and not (tmp_path / "x.png").exists()

@@ -238,14 +238,18 @@ def build_trainer(config: RunConfig, run_dir: Path | None, callbacks=(), progres
 
 
 def load_checkpoint(path) -> tuple[torch.nn.Module, RunConfig]:
-    """A checkpoint written by ``forscene-bench run`` -> (model in eval mode on CPU, its config)."""
+    """A checkpoint written by ``forscene-bench run`` -> (model in eval mode on CPU, its config).
+
+    Loaded with ``torch.load(weights_only=True)``: tensors and plain data only (the run config is stored as a
+    dict of plain values), so a file that carries code is refused before any of it runs."""
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"{path}: checkpoint not found")
     try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=False)  # our own files: Lightning pickles
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:
-        raise CheckpointError(f"{path}: not a readable checkpoint ({e})") from None
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise CheckpointError(f"{path}: not a readable weights-only checkpoint ({first[:200]})") from None
     hp = ckpt.get("hyper_parameters", {}) if isinstance(ckpt, dict) else {}
     if "config" not in hp or "state_dict" not in ckpt:
         raise CheckpointError(f"{path}: not a checkpoint written by `forscene-bench run` (no config in it)")
