@@ -66,7 +66,7 @@ def simulate_scene_pushes(job: tuple) -> tuple[list[int], np.ndarray]:
     """One scene: (row indices, (n, 6) labels) of its pushes re-simulated under one noise draw."""
     (scene_json, rows, object_ids, points, impulses, physics, labels_cfg, seed, scene_key, noise) = job
     from benchmark.scenes.model import load_scene
-    from benchmark.scenes.sources import stable_hash
+    from benchmark.scenes.splits import stable_hash
     from benchmark.sim.physics import PhysicsConfig, Simulator
 
     scene = load_scene(scene_json)

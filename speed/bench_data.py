@@ -32,7 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmark.data.build import BuildConfig, build_dataset, scene_rng  # noqa: E402
 from benchmark.data.format import package_versions  # noqa: E402
-from benchmark.scenes.sources import ProceduralSource  # noqa: E402
+from benchmark.sources import ProceduralSource  # noqa: E402
 
 
 def scene_pushes(sid: str, config: BuildConfig):

@@ -91,7 +91,7 @@ def main() -> int:
             print(f"(fixture not found at {FIXTURE}: real-scene figures skipped)")
         if args.procedural > 0:
             from benchmark.data.build import scene_rng
-            from benchmark.scenes.sources import ProceduralSource
+            from benchmark.sources import ProceduralSource
 
             source = ProceduralSource(scenes=args.procedural)
             for sid in source.scene_ids():

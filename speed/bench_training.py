@@ -45,7 +45,7 @@ FORCE_IMAGE_MS = 50.0  # numpy force images + masks of 128 pushes at 64 px (a fe
 
 def default_dataset() -> Path:
     from benchmark.data.build import BuildConfig, build_dataset
-    from benchmark.scenes.sources import ProceduralSource
+    from benchmark.sources import ProceduralSource
 
     out = Path("bench_out") / "forscene-bench-12"
     if not (out / "manifest.json").exists():

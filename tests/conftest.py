@@ -18,7 +18,7 @@ def tiny_dataset(tmp_path_factory) -> Path:
     """A 5-scene procedural dataset built once per session with ``build_dataset`` (read-only for tests:
     copy it before corrupting anything; its ``cache/`` folder may be written)."""
     from benchmark.data.build import BuildConfig, build_dataset
-    from benchmark.scenes.sources import ProceduralSource
+    from benchmark.sources import ProceduralSource
 
     out = tmp_path_factory.mktemp("data") / "forscene-tiny"
     manifest = build_dataset(ProceduralSource(scenes=TINY_SCENES), out, BuildConfig(seed=TINY_SEED), workers=1, progress=False)

@@ -18,7 +18,8 @@ from benchmark.files.atomic import TMP_MARK
 from benchmark.data.format import FORMAT_VERSION, LABEL_COLUMNS, PUSH_COLUMNS, load_manifest, load_pushes
 from benchmark.errors import DatasetError
 from benchmark.labels.directions import DIRECTIONS, STOP, label_sequence
-from benchmark.scenes.sources import SPLIT_COUNTS, ProceduralSource, hash_split
+from benchmark.scenes.splits import SPLIT_COUNTS, hash_split
+from benchmark.sources import ProceduralSource
 
 SCENES = 3
 
@@ -115,7 +116,7 @@ def test_resume_after_a_kill_equals_an_uninterrupted_build(built, tmp_path):
     out, manifest = built
     target = tmp_path / "killed"
     code = ("import sys; from benchmark.data.build import BuildConfig, build_dataset; "
-            "from benchmark.scenes.sources import ProceduralSource;"
+            "from benchmark.sources import ProceduralSource;"
             f"build_dataset(ProceduralSource(scenes={SCENES}), sys.argv[1], BuildConfig(seed=0), progress=False)")
     proc = subprocess.Popen([sys.executable, "-c", code, str(target)], cwd=Path(__file__).parents[1])
     deadline = time.time() + 120

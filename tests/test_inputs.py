@@ -242,7 +242,7 @@ def mixed_sizes_dataset(tmp_path_factory):
     from dataclasses import replace
 
     from benchmark.data.build import BuildConfig, build_dataset
-    from benchmark.scenes.sources import ProceduralSource
+    from benchmark.sources import ProceduralSource
 
     class MixedSizes(ProceduralSource):
         name = "procedural-mixed-sizes"

@@ -16,7 +16,7 @@ from benchmark.cli.app import main
 from benchmark.data.build import BuildConfig, build_dataset, scene_rng
 from benchmark.data.format import LABEL_COLUMNS, load_pushes
 from benchmark.scenes.model import load_scene
-from benchmark.scenes.sources import ProceduralSource
+from benchmark.sources import ProceduralSource
 
 SCENES = 4
 SAMPLE = 24

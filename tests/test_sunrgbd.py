@@ -43,7 +43,7 @@ def fixture_raw():
 
 def _procedural(n: int, seed: int = 0):
     from benchmark.data.build import scene_rng
-    from benchmark.scenes.sources import ProceduralSource
+    from benchmark.sources import ProceduralSource
 
     source = ProceduralSource(scenes=n)
     return [source.load(sid, scene_rng(seed, sid).spawn(2)[0]) for sid in source.scene_ids()]
@@ -562,7 +562,7 @@ def test_cli_export_from_a_dataset_folder(tmp_path):
     from benchmark.cli import main
     from benchmark.data.build import BuildConfig, build_dataset
     from benchmark.scenes.model import load_scene
-    from benchmark.scenes.sources import ProceduralSource
+    from benchmark.sources import ProceduralSource
 
     ds = tmp_path / "ds"
     build_dataset(ProceduralSource(scenes=1), ds, BuildConfig(seed=1), workers=1, progress=False)

@@ -13,7 +13,7 @@ from benchmark.cli.app import main
 from benchmark.data.build import BuildConfig, build_dataset
 from benchmark.data.verify import CACHE_NAME, verify_dataset
 from benchmark.errors import DatasetError
-from benchmark.scenes.sources import ProceduralSource
+from benchmark.sources import ProceduralSource
 
 
 @pytest.fixture(scope="module")

@@ -20,7 +20,7 @@ def cmd_data_build(args) -> int:
     config = BuildConfig(seed=args.seed)
 
     if args.source == "procedural":
-        from benchmark.scenes.sources import ProceduralSource
+        from benchmark.sources import ProceduralSource
 
         source = ProceduralSource(scenes=200 if args.scenes is None else args.scenes)
     elif args.source == "sunrgbd":
@@ -51,7 +51,7 @@ def cmd_data_info(args) -> int:
 
 
 def cmd_data_show(args) -> int:
-    from benchmark.data.show import show_sample
+    from benchmark.eval.show import show_sample
 
     path = show_sample(args.dir, args.sample, args.out)
     print(f"wrote {path}")

@@ -62,7 +62,7 @@ def _scenes_from_dataset(folder: Path):
 def _scenes_generated(n: int, seed: int):
     """(scene, rgb, depth) of the first ``n`` procedural scenes, exactly as ``data build`` makes them."""
     from benchmark.data.build import scene_rng
-    from benchmark.scenes.sources import ProceduralSource
+    from benchmark.sources import ProceduralSource
 
     source = ProceduralSource(scenes=n)
     for sid in source.scene_ids():

@@ -24,7 +24,9 @@ from benchmark.files.atomic import atomic_folder, atomic_path, clean_stale_tempo
 from benchmark.files.images import write_png
 from benchmark.labels.directions import DEFAULT_STOP_SPEED, DIRECTIONS, NUM_CLASSES, SAMPLE_TICKS, SEQUENCE_LENGTH, STOP
 from benchmark.labels.forces import ForceConfig
-from benchmark.scenes.sources import SceneImages, SceneSource, stable_hash
+from benchmark.scenes.model import SceneImages
+from benchmark.sources import SceneSource
+from benchmark.scenes.splits import stable_hash
 from benchmark.sim.physics import PhysicsConfig
 
 

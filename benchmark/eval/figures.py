@@ -6,7 +6,7 @@ Drawing conventions (schematic, no camera model is used):
 * force arrow: from the impact pixel along the force's azimuth phi drawn as image direction
   (cos phi, -sin phi), i.e. world +x to the right and +y (away from the camera) upwards, in the force's colour
   (:func:`force_colour`: the force image's colour wheel, hue = azimuth, saturation = the impulse; the one
-  colour convention of every push drawing, ``benchmark.data.show`` too); the query box in ``BOX_COLOUR``;
+  colour convention of every push drawing, ``benchmark.eval.show`` too); the query box in ``BOX_COLOUR``;
 * motion: each step's unit direction (``benchmark.labels.directions.DIRECTIONS``) chained from the origin, seen
   in an oblique view (x right, z up, y receding up-right at 30 degrees); predicted solid ``PRED_COLOUR``, true
   dashed ``TRUE_COLOUR``; the step that stops is a red dot (as in the paper's Figure 6).

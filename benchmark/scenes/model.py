@@ -384,3 +384,13 @@ class _SceneParser:
             if np.linalg.norm(w[1] - w[0]) < 1e-6:
                 self.fail(f"layout.walls[{i}]", "wall segment has zero length")
         return Layout(floor_z, ceiling_z, floor, walls)
+
+
+@dataclass
+class SceneImages:
+    scene: Scene
+    rgb: np.ndarray  # (H, W, 3) uint8, the image the models see
+    depth: np.ndarray  # (H, W) float32 metres along the camera axis, 0 = invalid
+    instances: np.ndarray  # (H, W) uint16, object id per pixel, 0 = none
+    rgb_bytes: bytes | None = None  # the source's encoded image (e.g. a real JPEG), stored as is if given
+    rgb_suffix: str = ".png"

@@ -86,7 +86,7 @@ def ensure_dataset(config: RunConfig, progress: bool = True) -> Path:
     path = DEFAULT_DATA
     if not (path / "manifest.json").exists():
         from benchmark.data.build import BuildConfig, build_dataset
-        from benchmark.scenes.sources import ProceduralSource
+        from benchmark.sources import ProceduralSource
 
         log(f"default dataset {path} not found: building it ({config.default_scenes} procedural scenes, "
             "2 workers; a few minutes, once)")

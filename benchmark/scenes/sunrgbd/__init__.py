@@ -33,7 +33,7 @@ The modules, by concern:
 
 Category names are normalised (:func:`benchmark.scenes.categories.normalise_name`); every name is kept as an
 obstacle, the 50 of ``PUSHED_CATEGORIES`` are pushed, the static categories are immovable. A scene the split
-file does not list (or every scene, without a split file) gets :func:`benchmark.scenes.sources.hash_split`.
+file does not list (or every scene, without a split file) gets :func:`benchmark.scenes.splits.hash_split`.
 """
 
 from benchmark.scenes.sunrgbd.export import EXPORT_EXTRINSICS, export_scene

@@ -17,14 +17,13 @@ import numpy as np
 from benchmark.errors import SunRgbdError
 from benchmark.files.images import decode_rgb
 from benchmark.scenes.categories import normalise_name
-from benchmark.scenes.geometry import ray_box_interval
+from benchmark.scenes.geometry import WALL_THICKNESS, ray_box_interval
 from benchmark.scenes.model import Scene, SceneObject
-from benchmark.scenes.sources import SceneImages
+from benchmark.scenes.model import SceneImages
 from benchmark.scenes.sunrgbd.files import (SkipScene, check_depth_png, decode_depth, image_size, read_json_lenient,
                                             read_matrix, skip)
 from benchmark.scenes.sunrgbd.frames import box_from_polygon, camera_from_extrinsics, layout_from_room, orthonormalise
 from benchmark.scenes.sunrgbd.support import SupportConfig, apply_support
-from benchmark.sim.physics import PhysicsConfig
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
 
@@ -116,7 +115,7 @@ class SunRgbdScene:
 
 def read_scene(folder: str | os.PathLike, scene_id: str | None = None,
                support: SupportConfig | None = SupportConfig(),
-               wall_thickness: float = PhysicsConfig().wall_thickness) -> SunRgbdScene:
+               wall_thickness: float = WALL_THICKNESS) -> SunRgbdScene:
     """Read one scene folder (annotations, camera, layout; image and depth headers only).
 
     Raises :class:`SkipScene` (a SunRgbdError naming the file) when the scene cannot be used.

@@ -1,4 +1,4 @@
-"""SUN RGB-D scene folders under a root as a :class:`benchmark.scenes.sources.SceneSource`."""
+"""SUN RGB-D scene folders under a root as a :class:`benchmark.sources.SceneSource`."""
 
 from __future__ import annotations
 
@@ -10,19 +10,20 @@ import numpy as np
 
 from benchmark.errors import SunRgbdError
 from benchmark.scenes.categories import PUSHED, is_static
-from benchmark.scenes.sources import SceneImages, hash_split
+from benchmark.scenes.geometry import WALL_THICKNESS
+from benchmark.scenes.model import SceneImages
+from benchmark.scenes.splits import hash_split
 from benchmark.scenes.sunrgbd.files import SkipScene
 from benchmark.scenes.sunrgbd.reader import SunRgbdScene, find_scene_folders, load_images, read_scene
 from benchmark.scenes.sunrgbd.split import DEFAULT_SPLIT_FILE, read_split_file
 from benchmark.scenes.sunrgbd.support import SupportConfig
-from benchmark.sim.physics import PhysicsConfig
 
 READER_VERSION = "sunrgbd-reader/1"
 ID_SEPARATOR = "__"  # scene id = the folder's path under the root with '/' -> '__'
 
 
 class SunRgbdSource:
-    """SUN RGB-D scene folders under ``root`` as a :class:`benchmark.scenes.sources.SceneSource`.
+    """SUN RGB-D scene folders under ``root`` as a :class:`benchmark.sources.SceneSource`.
 
     ``split_file``: allsplit.mat; default: ``<root>/SUNRGBDtoolbox/traintestSUNRGBD/allsplit.mat`` or the same
     beside the root, if present; else the hash split. ``limit``: use at most this many readable scenes (in
@@ -37,7 +38,7 @@ class SunRgbdSource:
 
     def __init__(self, root: str | os.PathLike, split_file: str | os.PathLike | None = None,
                  limit: int | None = None, support: SupportConfig = SupportConfig(),
-                 wall_thickness: float = PhysicsConfig().wall_thickness):
+                 wall_thickness: float = WALL_THICKNESS):
         self.root = Path(root).resolve()
         if not self.root.is_dir():
             raise SunRgbdError(f"{root}: no such SUN RGB-D root folder")

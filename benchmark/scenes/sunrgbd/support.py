@@ -30,9 +30,8 @@ from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
-from benchmark.scenes.geometry import Footprint, separating_axis, wall_slabs
+from benchmark.scenes.geometry import Footprint, WALL_THICKNESS, separating_axis, wall_slabs
 from benchmark.scenes.model import Box, Scene, SceneObject
-from benchmark.sim.physics import PhysicsConfig
 
 
 @dataclass(frozen=True)
@@ -55,7 +54,7 @@ def _point_in_box_footprint(xy: np.ndarray, box: Box, margin: float = 1e-6) -> b
 
 
 def apply_support(scene: Scene, config: SupportConfig = SupportConfig(),
-                  wall_thickness: float = PhysicsConfig().wall_thickness) -> tuple[Scene, dict]:
+                  wall_thickness: float = WALL_THICKNESS) -> tuple[Scene, dict]:
     """The support policy of the module docstring; returns a new scene and the counts of each step.
 
     ``wall_thickness`` must be the build's (``BuildConfig.physics.wall_thickness``): the walls are then the
