@@ -21,7 +21,7 @@ from benchmark.eval.metrics import (
     knear_rank_table,
     knear_table,
     metric_names,
-    most_frequent_sequence_baseline,
+    most_frequent_sequence,
 )
 
 S = STOP  # 17
@@ -326,19 +326,14 @@ def test_torch_tensors_accepted():
 # the most-frequent-sequence baseline
 # ----------------------------------------------------------------------------------------------------------
 
-
-def test_most_frequent_sequence_baseline():
+def test_most_frequent_sequence_counts_terminated_sequences():
     train = np.array([seq(1, 2), [1, 2, S, 4, 4, 4], seq(3), seq(3), seq(1, 2, 2)])
     # [1, 2, S, 4, 4, 4] terminates to seq(1, 2): that pattern has 2 rows, seq(3) too -> tie goes to the
     # lexicographically smaller pattern, seq(1, 2).
-    out = most_frequent_sequence_baseline(train, 4)
-    assert out.shape == (4, 6) and out.dtype == np.int64
-    assert (out == np.array(seq(1, 2))).all()
-    assert most_frequent_sequence_baseline(train, 0).shape == (0, 6)
+    out = most_frequent_sequence(train)
+    assert out.shape == (6,) and (out == np.array(seq(1, 2))).all()
     with pytest.raises(ValueError, match="train_labels must be 2-D"):
-        most_frequent_sequence_baseline(np.array(seq(1)), 3)
-    with pytest.raises(ValueError, match="n_test"):
-        most_frequent_sequence_baseline(train, -1)
+        most_frequent_sequence(np.array(seq(1)))
 
 
 # ----------------------------------------------------------------------------------------------------------

@@ -323,9 +323,3 @@ def most_frequent_sequence(train_labels) -> np.ndarray:
     patterns, counts = np.unique(labels, axis=0, return_counts=True)  # patterns sorted lexicographically
     return patterns[int(np.argmax(counts))]  # argmax takes the first of tied maxima
 
-
-def most_frequent_sequence_baseline(train_labels, n_test: int) -> np.ndarray:
-    """Predictions ``(n_test, 6)`` int64 that repeat the most common training sequence for every test row."""
-    if isinstance(n_test, bool) or not isinstance(n_test, (int, np.integer)) or n_test < 0:
-        raise ValueError(f"n_test must be a non-negative integer, got {n_test!r}")
-    return np.tile(most_frequent_sequence(train_labels), (int(n_test), 1))

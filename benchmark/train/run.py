@@ -4,7 +4,9 @@ Order of work: resolve the dataset (the default one is built on first use) -> st
 ``--resume``) the MLflow run and its folder ``runs/<run_id>/`` -> seed everything -> build the input cache,
 the model and the recipe -> fit to ``max_steps`` (``last.ckpt`` every ``checkpoint_every_n_steps``,
 ``best.ckpt`` by validation exact accuracy) -> predict the test split with the best checkpoint (the last one if no validation ran; ``trainer.predict``)
--> evaluate against the most-frequent-sequence baseline -> log metrics, predictions and figures.
+-> evaluate beside the floor rules (``benchmark.eval.rules.FLOORS``) -> log metrics, predictions and figures.
+A rule (``registry.register_rule``) skips the network: it is fitted on the training split(s) in seconds and
+predicts the test split; the rest is the same.
 
 A killed run (its MLflow status stays RUNNING, or FAILED / KILLED after an exception or Ctrl-C) is continued
 by the same command with ``--resume``: the newest unfinished run of the same model, profile, seed and
