@@ -125,14 +125,19 @@ class PhysicsOracle:
             out[rows] = labels
         return out
 
-    def curve(self, table, truth: np.ndarray) -> dict[float, float]:
-        """Exact accuracy at each centre noise level of ``noise_curve`` (yaw and size noise scaled with it)."""
+    def curve(self, table, truth: np.ndarray, known: dict | None = None) -> dict[float, float]:
+        """Exact accuracy at each centre noise level of ``noise_curve`` (yaw and size noise scaled with it).
+
+        ``known``: {noise tuple: predictions of ``table``} already made (not simulated again)."""
         from benchmark.eval.metrics import evaluate
 
         out = {}
         for n in self.noise_curve:
             s = n / DEFAULT_NOISE_M
-            preds = self.predict(table, (n, DEFAULT_NOISE_YAW_DEG * s, DEFAULT_NOISE_SIZE * s))
+            noise = (n, DEFAULT_NOISE_YAW_DEG * s, DEFAULT_NOISE_SIZE * s)
+            preds = (known or {}).get(noise)
+            if preds is None:
+                preds = self.predict(table, noise)
             out[n] = float(evaluate(truth, preds, n_boot=1)["exact"])
         return out
 

@@ -195,11 +195,8 @@ def run_experiment(config: RunConfig, *, tracking_uri: str | None = None, runs_d
         tracker.end(status)
 
 
-def _split_tables(data: Path, config: RunConfig):
-    """(training table: the config's train_splits, validation table, test table) of the dataset."""
-    from benchmark.data.format import load_pushes
-
-    table = load_pushes(data)
+def _split_tables(table, config: RunConfig):
+    """(training table: the config's train_splits, validation table, test table) of a push table."""
     return (table[table["split"].isin(config.train_splits)].reset_index(drop=True),
             table[table["split"] == "val"].reset_index(drop=True),
             table[table["split"] == "test"].reset_index(drop=True))
@@ -215,13 +212,12 @@ def _start_outputs(config, tracker, run_dir, data, manifest, resume_ckpt, counts
         tracker.log_artifact(run_dir / "config.yaml")
 
 
-def _finish(config, tracker, run_id, run_dir, data, test, preds, step: int, t0, extra=()) -> RunResult:
+def _finish(config, tracker, run_id, run_dir, data, train, test, preds, step: int, t0, extra=()) -> RunResult:
     """Evaluate ``preds`` (test-table order) beside the floors; write and log metrics, predictions, figures."""
     from benchmark.data.format import labels_of
     from benchmark.eval.metrics import evaluate
     from benchmark.eval.rules import score_floors
 
-    train, _, _ = _split_tables(data, config)
     truth = labels_of(test)
     metrics = evaluate(truth, preds, test["category"].to_numpy())
     floors = score_floors(train, test, config.seed, data)
@@ -246,7 +242,9 @@ def _fit_and_test(config, tracker, run_id, run_dir, data, manifest, t0) -> RunRe
     from benchmark.files.atomic import write_json
     from benchmark.eval.rules import fit_predict
 
-    train, val, test = _split_tables(data, config)
+    from benchmark.data.format import load_pushes
+
+    train, val, test = _split_tables(load_pushes(data), config)
     _start_outputs(config, tracker, run_dir, data, manifest, None,
                    {"n_train": len(train), "n_val": len(val), "n_test": len(test)})
     log(f"fitting rule {config.model} on {len(train)} pushes ({', '.join(config.train_splits)}), "
@@ -257,13 +255,13 @@ def _fit_and_test(config, tracker, run_id, run_dir, data, manifest, t0) -> RunRe
         from benchmark.data.format import labels_of
         from benchmark.eval.figures import noise_curve_figure
 
-        curve = rule.curve(test, labels_of(test))
+        curve = rule.curve(test, labels_of(test), known={rule.noise: preds})  # the default noise: predicted above
         for noise, exact in curve.items():
             tracker.log_metrics({f"oracle/exact_at_noise_cm/{100 * noise:g}": exact}, step=0)
         extra.append((write_json(run_dir / "metrics" / "noise_curve.json",
                                  {f"{100 * n:g}": v for n, v in curve.items()}), "metrics"))
         extra.append((noise_curve_figure(curve, run_dir / "figures" / "oracle_noise_curve.png"), "figures"))
-    return _finish(config, tracker, run_id, run_dir, data, test, preds, 0, t0, extra)
+    return _finish(config, tracker, run_id, run_dir, data, train, test, preds, 0, t0, extra)
 
 
 def _train_and_test(config, tracker, run_id, run_dir, data, manifest, resume_ckpt, progress, callbacks,
@@ -296,7 +294,8 @@ def _train_and_test(config, tracker, run_id, run_dir, data, manifest, resume_ckp
     rows = torch.cat([b["row"] for b in batches])
     preds = torch.cat([b["pred"] for b in batches])[torch.argsort(rows)].numpy()  # (N, 6) in test-table order
 
-    return _finish(config, tracker, run_id, run_dir, data, dm.splits["test"].table, preds, global_step, t0,
+    train = _split_tables(dm.table, config)[0]  # the table the data module loaded; floors fit on train_splits
+    return _finish(config, tracker, run_id, run_dir, data, train, dm.splits["test"].table, preds, global_step, t0,
                    [(best, "checkpoints")])
 
 
