@@ -17,16 +17,22 @@ from benchmark.errors import ConfigError
 FLOORS = ("most_frequent", "force_direction")  # rules printed and logged beside every run
 
 
+def rule_arguments(cls, seed: int, data_dir, kwargs: dict | None = None) -> dict:
+    """The keyword arguments a rule class is built with: ``seed``, ``kwargs`` and, if it reads scenes,
+    ``data_dir``."""
+    out = {"seed": seed, **(kwargs or {})}
+    if getattr(cls, "needs_data_dir", False):
+        out["data_dir"] = str(data_dir)
+    return out
+
+
 def build_rule(name: str, seed: int, data_dir: Path, kwargs: dict | None = None):
     """The registered rule ``name`` with ``kwargs``; ConfigError names bad kwargs."""
     from benchmark.registry import model_entry
 
     cls = model_entry(name).factory
-    kwargs = dict(kwargs or {})
-    if getattr(cls, "needs_data_dir", False):
-        kwargs["data_dir"] = str(data_dir)
     try:
-        return cls(seed=seed, **kwargs)
+        return cls(**rule_arguments(cls, seed, data_dir, kwargs))
     except TypeError as e:
         raise ConfigError(f"model {name!r}: bad model_kwargs {kwargs} ({e})") from None
     except ValueError as e:

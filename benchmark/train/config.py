@@ -255,9 +255,10 @@ def _check_rule_kwargs(entry, kwargs: dict) -> None:
     """ConfigError naming a keyword the rule's constructor does not take (before any run is created)."""
     import inspect
 
+    from benchmark.eval.rules import rule_arguments
+
     try:
-        inspect.signature(entry.factory).bind(seed=0, **kwargs, **({"data_dir": "."} if getattr(
-            entry.factory, "needs_data_dir", False) else {}))
+        inspect.signature(entry.factory).bind(**rule_arguments(entry.factory, 0, ".", kwargs))
     except TypeError as e:
         raise ConfigError(f"model {entry.name!r}: bad model_kwargs {kwargs} ({e})") from None
 
