@@ -74,7 +74,6 @@ def cmd_run(args) -> int:
     config = resolve_config(args.model, args.profile,
                             {"seed": args.seed, "max_steps": args.max_steps, "pretrained": args.pretrained,
                              "data": args.data, "verify": False if args.no_verify else None}, args.set)
-    _check_model(config.model)
     result = run_experiment(config, tracking_uri=args.tracking_uri, runs_dir=args.runs_dir, resume=args.resume,
                             progress=not args.no_progress)
     import pandas as pd
@@ -89,12 +88,6 @@ def cmd_run(args) -> int:
     print(f"MLflow run id: {result.run_id}")
     print(f"run folder: {result.run_dir}   (tracking URI {result.tracking_uri})")
     return 0
-
-
-def _check_model(name: str) -> None:
-    from benchmark.registry import model_info
-
-    model_info(name)  # UnknownModelError lists the known ones
 
 
 # ---------------------------------------------------------------------------------------------- evaluate
