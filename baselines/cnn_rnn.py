@@ -44,6 +44,7 @@ class CnnRnnConfig:
     fc_width: int = ALEXNET_FC_WIDTH  # AlexNet fc6/fc7 width, both towers (4096; smaller only for fast tests)
     extra_channel_std: float = EXTRA_CHANNEL_STD  # N(0, std) init of the first conv's M / depth filters
     input_init_std: float = 0.001  # N(0, std) init of W0 and the I-block of W (Le et al. 2015)
+    image_dropout: float = 0.0  # training only: P(a push's image-tower features are zeroed) (paper: 0)
 
     @property
     def image_channels(self) -> int:
@@ -76,9 +77,21 @@ def unroll_paper_rnn(features: torch.Tensor, start: nn.Linear, step: nn.Linear, 
     return torch.stack(logits, dim=1)  # (B, T, num_classes)
 
 
+def drop_modality(features: torch.Tensor, p: float, training: bool) -> torch.Tensor:
+    """Modality dropout (Neverova et al. 2016, "ModDrop"): in training, each row of ``features`` (B, D) is
+    zeroed with probability ``p``, the kept rows unscaled (so a test-time row looks like a kept training
+    row); the identity in eval mode or at p = 0. Drawn from torch's global generator (seeded by the run)."""
+    if not training or p <= 0.0:
+        return features
+    keep = torch.rand(features.shape[0], 1, device=features.device) >= p  # (B, 1)
+    return features * keep.to(features.dtype)
+
+
 class CnnRnn(nn.Module):
     def __init__(self, config: CnnRnnConfig):
         super().__init__()
+        if not 0.0 <= config.image_dropout <= 1.0:
+            raise ValueError(f"image_dropout must be in [0, 1], got {config.image_dropout}")
         self.config = config
         self.image_tower = ImageTower(
             config.image_tower, config.image_channels, config.pretrained, config.fc_width, config.extra_channel_std
@@ -97,7 +110,8 @@ class CnnRnn(nn.Module):
     def forward_features(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """The joint embedding I: (B, D), D = image tower dim + 4096."""
         x, f = batch["image"], batch["force_image"]  # (B, 4|5, H, W), (B, 3, H, W)
-        return torch.cat([self.image_tower(x), self.force_tower(f)], dim=1)  # (B, D)
+        return torch.cat([drop_modality(self.image_tower(x), self.config.image_dropout, self.training),
+                          self.force_tower(f)], dim=1)  # (B, D)
 
     def forward_head(self, features: torch.Tensor) -> torch.Tensor:
         """Unroll the RNN from I (B, D): logits (B, T, num_classes)."""

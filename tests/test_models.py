@@ -262,3 +262,30 @@ def test_imagenet_weights_api_is_used(arch, monkeypatch):
     assert tower.first_conv.weight.shape[1] == 5
     if arch == "alexnet":
         assert torch.equal(tower.net.classifier[4].weight, state["classifier.4.weight"])  # fc7 kept
+
+
+# ------------------------------------------------------------------------------------------------ image dropout
+
+
+def test_image_dropout_zeroes_whole_rows_in_training_only():
+    """Modality dropout: p = 1 in training makes I's image part zero (the prediction ignores the image);
+    in eval mode the model is the same function as at p = 0."""
+    torch.manual_seed(0)
+    dropped = create_model("resnet", image_dropout=1.0, **TINY)
+    plain = create_model("resnet", **TINY)
+    batch = batch_for("resnet")
+    other = dict(batch, image=torch.rand_like(batch["image"]))  # a different image, the same force
+    dropped.train()
+    feats = dropped.forward_features(batch)
+    n_image = dropped.image_tower.out_dim
+    assert torch.count_nonzero(feats[:, :n_image]) == 0 and torch.count_nonzero(feats[:, n_image:]) > 0
+    plain.load_state_dict(dropped.state_dict())  # the same weights and BatchNorm statistics
+    dropped.eval(), plain.eval()
+    with torch.no_grad():
+        assert torch.equal(dropped(batch), plain(batch))
+        assert not torch.equal(dropped(batch), dropped(other))  # at test time the image counts
+
+
+def test_image_dropout_rate_is_validated():
+    with pytest.raises(ValueError, match="image_dropout"):
+        create_model("alexnet", image_dropout=1.5, **TINY)
