@@ -26,10 +26,15 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import nn
 
-from benchmark.labels.directions import terminate
+from baselines.towers import (
+    ALEXNET_FC_WIDTH,
+    EXTRA_CHANNEL_STD,
+    ForceTower,
+    ImageTower,
+    force_tower_init,
+)
+from benchmark.labels.directions import NUM_CLASSES, SEQUENCE_LENGTH, terminate
 from benchmark.registry import register_model
-from baselines.towers import ALEXNET_FC_WIDTH, EXTRA_CHANNEL_STD, ForceTower, ImageTower, force_tower_init
-from benchmark.labels.directions import NUM_CLASSES, SEQUENCE_LENGTH
 
 
 @dataclass

@@ -13,6 +13,11 @@ query object's box), fits in milliseconds and predicts ``(N, 6)`` stop-padded la
 * ``force_lookup`` — the most frequent training sequence within each cell of (azimuth class x impulse bin),
   the impulse |J| binned at the training split's octiles; a cell with fewer than ``min_count`` training pushes
   falls back to ``force_direction``. The strongest floor that reads nothing but the force.
+  ``decode=per_step`` (``--set model_kwargs.decode=per_step``) replaces each cell's most frequent *sequence*
+  by its most frequent label *at each step* (ties to the smaller class), cut at the first stop: the paper's
+  greedy decoder (``v_t = argmax o_t``, one step at a time) applied to the cell's exact per-step
+  distributions. The gap between the two is what a per-step decoder loses on this task even when it knows the
+  force perfectly (README, "Floors and ceilings").
 
 A rule's fitted statistics are plain data (``state()``), saved with its run as JSON.
 """
@@ -21,9 +26,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from benchmark.labels.directions import NUM_DIRECTIONS, SEQUENCE_LENGTH, STOP, terminate
 from benchmark.data.format import LABEL_COLUMNS, impulse_magnitude
 from benchmark.eval.metrics import most_frequent_sequence
+from benchmark.labels.directions import NUM_DIRECTIONS, SEQUENCE_LENGTH, STOP, terminate
 from benchmark.registry import register_rule
 
 N_AZIMUTH_CLASSES = 8  # the horizontal directions 0..7, 45 degrees apart
@@ -53,7 +58,7 @@ class Chance:
         self.seed = seed
         self.length_p: np.ndarray | None = None  # (7,) P(n moving steps = 0..6) on the training split
 
-    def fit(self, train) -> "Chance":
+    def fit(self, train) -> Chance:
         moving = np.cumprod(_labels(train) != STOP, axis=1).sum(axis=1)  # (M,) moving steps before the stop
         self.length_p = np.bincount(moving, minlength=SEQUENCE_LENGTH + 1) / len(moving)
         return self
@@ -74,7 +79,7 @@ class MostFrequent:
     def __init__(self, seed: int = 0):
         self.sequence: np.ndarray | None = None
 
-    def fit(self, train) -> "MostFrequent":
+    def fit(self, train) -> MostFrequent:
         self.sequence = most_frequent_sequence(_labels(train))
         return self
 
@@ -99,7 +104,7 @@ class ForceDirection:
         self.n_by_level: dict[int, int] = {}
         self.n_all = 0
 
-    def fit(self, train) -> "ForceDirection":
+    def fit(self, train) -> ForceDirection:
         labels, direction = _labels(train), azimuth_class(train["azimuth_deg"])
         levels = train["level"].to_numpy(np.int64)
         self.n_all = _best_n(direction, labels)
@@ -114,11 +119,20 @@ class ForceDirection:
         return {"n_by_level": {str(k): v for k, v in self.n_by_level.items()}, "n_all": self.n_all}
 
 
+def per_step_mode(labels: np.ndarray) -> np.ndarray:
+    """(M, 6) terminated sequences -> (6,): the most frequent label at each step (ties to the smaller class),
+    cut at the first stop (a greedy per-step decoder on the empirical per-step distributions)."""
+    modes = [np.bincount(labels[:, t], minlength=STOP + 1).argmax() for t in range(labels.shape[1])]
+    return terminate(np.asarray(modes, np.int64)[None, :])[0]
+
+
 class ForceLookup:
     """Most frequent training sequence per (azimuth class, |J| octile) cell; sparse cells use ForceDirection."""
 
-    def __init__(self, seed: int = 0, bins: int = 8, min_count: int = 5):
-        self.bins, self.min_count = bins, min_count
+    def __init__(self, seed: int = 0, bins: int = 8, min_count: int = 5, decode: str = "joint"):
+        if decode not in ("joint", "per_step"):
+            raise ValueError(f"decode must be 'joint' or 'per_step', got {decode!r}")
+        self.bins, self.min_count, self.decode = bins, min_count, decode
         self.edges: np.ndarray | None = None  # (bins - 1,) inner |J| bin edges, N s
         self.table: dict[tuple[int, int], np.ndarray] = {}
         self.fallback = ForceDirection(seed)
@@ -126,7 +140,7 @@ class ForceLookup:
     def _cells(self, table) -> tuple[np.ndarray, np.ndarray]:
         return azimuth_class(table["azimuth_deg"]), np.searchsorted(self.edges, impulse_magnitude(table), side="right")
 
-    def fit(self, train) -> "ForceLookup":
+    def fit(self, train) -> ForceLookup:
         self.fallback.fit(train)
         self.edges = np.quantile(impulse_magnitude(train), np.arange(1, self.bins) / self.bins)
         labels = _labels(train)
@@ -136,7 +150,8 @@ class ForceLookup:
             for b in range(self.bins):
                 sel = (az == a) & (jb == b)
                 if sel.sum() >= self.min_count:
-                    self.table[(a, b)] = most_frequent_sequence(labels[sel])
+                    self.table[(a, b)] = (most_frequent_sequence(labels[sel]) if self.decode == "joint"
+                                          else per_step_mode(labels[sel]))
         return self
 
     def predict(self, table) -> np.ndarray:
@@ -148,7 +163,7 @@ class ForceLookup:
         return out
 
     def state(self) -> dict:
-        return {"bins": self.bins, "min_count": self.min_count, "edges": [float(e) for e in self.edges],
+        return {"bins": self.bins, "min_count": self.min_count, "decode": self.decode, "edges": [float(e) for e in self.edges],
                 "cells": {f"{a},{b}": [int(v) for v in seq] for (a, b), seq in self.table.items()},
                 "fallback": self.fallback.state()}
 

@@ -8,7 +8,14 @@ import pandas as pd
 import pytest
 
 from baselines.physics_oracle import PhysicsOracle, perturb_scene
-from baselines.rules import Chance, ForceDirection, ForceLookup, MostFrequent, azimuth_class, repeat_direction
+from baselines.rules import (
+    Chance,
+    ForceDirection,
+    ForceLookup,
+    MostFrequent,
+    azimuth_class,
+    repeat_direction,
+)
 from benchmark.labels.directions import STOP
 
 S = STOP
@@ -130,3 +137,17 @@ def test_a_rule_refuses_unknown_kwargs_before_anything_is_created(capsys, tiny_d
     err = capsys.readouterr().err
     assert rc == 2 and "model 'force_direction': bad model_kwargs" in err and "bins" in err
     assert not (tmp_path / "m.db").exists() and not (tmp_path / "runs").exists()
+
+
+def test_force_lookup_per_step_decoding_differs_from_the_sequence_mode():
+    """One cell: (0, 0) x3, (0, 1, 1) x2, (2, 1, 1) x2. The most frequent sequence is (0, 0); the per-step modes
+    are 0 (5 of 7), 1 (4 of 7), 1 (4 of 7), stop: (0, 1, 1), a sequence that only 2 of the 7 pushes made."""
+    rows = [(0, 1, 0.5, [0, 0])] * 3 + [(0, 1, 0.5, [0, 1, 1])] * 2 + [(0, 1, 0.5, [2, 1, 1])] * 2
+    query = table([(0, 1, 0.5, [])])
+    joint = ForceLookup(bins=1, min_count=5).fit(table(rows))
+    per_step = ForceLookup(bins=1, min_count=5, decode="per_step").fit(table(rows))
+    np.testing.assert_array_equal(joint.predict(query)[0], [0, 0, S, S, S, S])
+    np.testing.assert_array_equal(per_step.predict(query)[0], [0, 1, 1, S, S, S])
+    assert per_step.state()["decode"] == "per_step"
+    with pytest.raises(ValueError, match="decode"):
+        ForceLookup(decode="beam")
