@@ -17,9 +17,9 @@ sweep parents are not runs of a method. Then:
   other row is compared with it on the same test pushes by a paired bootstrap
   (:func:`benchmark.eval.significance.paired_bootstrap`, 10,000 resamples, seed 0) of per-push exact
   correctness, averaged over a method's runs, read from each run's ``predictions/test_predictions.parquet``.
-* **Paper numbers** (``leaderboards/reference.yaml``): beside the model of the same name, marked as another
-  dataset, and shown beside both ``exact`` and ``exact_moving`` (the two readings of the paper's number,
-  neither claimed).
+* **Paper numbers** (``benchmark/reference.yaml``, package data): beside the model of the same name, marked as
+  another dataset, and shown beside both ``exact`` and ``exact_moving`` (the two readings of the paper's
+  number, neither claimed).
 * **Held-out table** (the paper's Table 2) per method with runs of ``held_out`` set: per category its test
   pushes, the full-test numbers of the runs that held it out, its own test pushes when held out and when seen
   (the method's all-seen runs, ``test/exact_cat/<c>``), the drop, and the paper's number; then the average
@@ -48,7 +48,7 @@ LEADERBOARD_EXPERIMENT = "forscene-bench-leaderboard"
 COLUMNS = ("exact", "exact_moving", "edit_1", "knear_1")
 TITLES = {"exact": "exact", "exact_moving": "exact_moving", "edit_1": "edit ≤ 1", "knear_1": "k-nearest 1"}
 ALPHA = 0.05  # a row whose p against the best is below this is marked significantly worse
-REFERENCE = Path(__file__).resolve().parent.parent / "leaderboards" / "reference.yaml"  # in a checkout
+REFERENCE = "reference.yaml"  # the paper's numbers: package data of benchmark (pyproject.toml), beside this file
 # params that do not make a network a different method (execution, bookkeeping, the held-out category)
 NOT_METHOD = {"seed", "data", "verify", "threads", "num_workers", "default_scenes", "checkpoint_every_n_steps",
               "eval_batch_size", "held_out", "profile", "model", "accelerator"}
@@ -257,15 +257,26 @@ def fmt(mean: float, std: float = float("nan")) -> str:
     return f"{mean:.1f}" if std is None or math.isnan(std) else f"{mean:.1f} ± {std:.1f}"
 
 
+def reference_file():
+    """The shipped paper's numbers, ``benchmark/reference.yaml``: package data (``importlib.resources``), so the
+    same file in a checkout, an editable install and a wheel."""
+    from importlib.resources import files
+
+    return files("benchmark").joinpath(REFERENCE)
+
+
 def load_reference(path=None) -> dict:
-    """The paper's numbers (``leaderboards/reference.yaml``); {} when the file is not there (an installed wheel
-    without the checkout)."""
+    """The paper's numbers: ``path`` (``--reference``), or the shipped :func:`reference_file`. UserError naming
+    the file when it is not there (a wrong ``--reference``, or an install that left out the package data)."""
     import yaml
 
-    path = Path(path) if path else REFERENCE
-    if not path.is_file():
-        return {}
-    return yaml.safe_load(path.read_text()) or {}
+    from benchmark.errors import UserError
+
+    source = Path(path) if path else reference_file()
+    if not source.is_file():
+        why = "no such file" if path else "not installed with the package (package data of benchmark, pyproject.toml)"
+        raise UserError(f"the paper's reference numbers {source}: {why}")
+    return yaml.safe_load(source.read_text(encoding="utf-8")) or {}
 
 
 def paper_numbers(reference: dict, model: str, kind: str) -> tuple[float, float]:

@@ -14,7 +14,12 @@ MLflow store for a run of the same configuration on the same dataset:
 to the config's, except the dataset path and ``verify`` (for a rule: only its model, seed, ``model_kwargs``,
 ``train_splits`` and ``held_out``, :func:`identity`), and the run's ``dataset.checksum`` tag equal to the
 dataset's: the dataset is matched by content, not by folder. A param a run lacks (a config key added after it
-was made, such as ``held_out``) counts as that key's default.
+was made, such as ``held_out``) counts as that key's default. The config is first resolved as a new run resolves
+it before it exists (:func:`resolved_config`): a run records what it read, not what it was given, so a nearest
+neighbour's ``features_from`` (unset, a run id or a path) is compared as the feature checkpoint it names (and its
+run id, ``features_run``), and a ``_depth`` network's ``depth=predicted`` as the depth run it reads
+(``depth_model``): a finished run is skipped when it read the same, and run again when those would now differ
+(another ``features_from``, a newer depth run).
 
 A sweep is a parent MLflow run (tag ``forscene.sweep_parent``) whose id is a hash of what the sweep is (kind,
 models, seeds, categories, profile, overrides, dataset checksum), so running the same command again reopens
@@ -78,8 +83,30 @@ def identity(params: dict[str, str], kind: str) -> dict[str, str]:
     return {k: v for k, v in params.items() if k in RULE_KEYS or k.startswith("model_kwargs")}
 
 
+def resolved_config(config: RunConfig, tracker, manifest: dict) -> RunConfig:
+    """A copy of ``config`` as ``train.run.run_experiment`` records it in a new run's params: a rule's ``prepare``
+    hook applied (the nearest neighbour: ``features_from`` -> the feature checkpoint's absolute path,
+    ``features_run`` -> its run id), and for a network that reads depth with ``depth=predicted``, ``depth_model``
+    -> the id of the depth run it reads. What the run would refuse (no feature run, no depth run) is raised here."""
+    import copy
+
+    from benchmark.registry import model_entry
+    from benchmark.train.recipe import needs_depth
+
+    entry, out = model_entry(config.model), copy.deepcopy(config)
+    if entry.kind == "rule":
+        if hasattr(entry.factory, "prepare"):
+            out.model_kwargs = entry.factory.prepare(out, tracker, manifest)
+    elif out.depth == "predicted" and needs_depth(out.model):
+        from benchmark.depth.predicted import resolve_depth_run
+
+        out.depth_model = resolve_depth_run(tracker.uri, manifest["checksum"], out.depth_model).run_id
+    return out
+
+
 def matching_runs(client, experiment_id: str, config: RunConfig, checksum: str) -> list:
-    """Runs of ``config`` on the dataset ``checksum``, newest first (any status)."""
+    """Runs of ``config`` (resolved: :func:`resolved_config`) on the dataset ``checksum``, newest first (any
+    status)."""
     from benchmark.registry import model_entry
 
     kind = model_entry(config.model).kind
@@ -120,8 +147,10 @@ def run_one(config: RunConfig, *, tracking_uri: str, runs_dir="runs", sweep_id: 
     from benchmark.train.run import run_experiment
 
     tracker = Tracker(tracking_uri)
-    checksum = load_manifest(config.data)["checksum"]
-    found = matching_runs(tracker.client, tracker.experiment_id, config, checksum)
+    manifest = load_manifest(config.data)
+    checksum = manifest["checksum"]
+    wanted = resolved_config(config, tracker, manifest)  # what a new run would record (features_from, depth_model)
+    found = matching_runs(tracker.client, tracker.experiment_id, wanted, checksum)
     done = [r for r in found if r.info.status == "FINISHED"]
     if done:
         return Outcome(done[0].info.run_id, "skipped", config)
@@ -141,7 +170,7 @@ def run_one(config: RunConfig, *, tracking_uri: str, runs_dir="runs", sweep_id: 
             result = run_experiment(config, tracking_uri=tracking_uri, runs_dir=runs_dir, progress=progress)
         run_id = result.run_id
     except BaseException:
-        failed = [r for r in matching_runs(tracker.client, tracker.experiment_id, config, checksum)
+        failed = [r for r in matching_runs(tracker.client, tracker.experiment_id, wanted, checksum)
                   if r.info.status in UNFINISHED]
         if failed and sweep_id:
             _tag_child(tracker.client, failed[0].info.run_id, sweep_id, parent_run_id)

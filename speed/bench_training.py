@@ -7,8 +7,13 @@
    masks (``ForSceneDataModule.on_after_batch_transfer``) against the samples/s the model trains at.
    Target: >= 3x.
 3. numpy force images and masks of 128 pushes at 64 px: ms per batch. Target: < 50 ms.
-4. ``--paper-throughput`` (CUDA only): training images/s of every registered model at the paper profile's
-   input size and batch, with bf16 autocast and channels-last, on synthetic batches.
+4. ``--paper-throughput`` (CUDA only): training images/s of every registered network at the paper profile's
+   input size and batch, with bf16 autocast and channels-last, on synthetic batches (:func:`synthetic_batch`:
+   the inputs of the model's contract plus ``labels`` and the ``velocities`` they quantise from). Each step is
+   the recipe's own loss (``SequenceRecipe.output_loss``: the paper's weighted cross entropy, or the model's
+   ``output_loss``, the regression's smooth L1 on velocities), as in training. :func:`model_throughput` is the
+   same measure on any device, profile and size (``tests/test_bench_training.py`` runs it on the CPU at a tiny
+   size for every registered network).
 
     .venv/bin/python speed/bench_training.py [--data DIR] [--model resnet_depth] [--profile quick]
         [--steps 12] [--rounds 3] [--paper-throughput]
@@ -36,7 +41,7 @@ import torch
 
 from benchmark.inputs.datamodule import ForSceneDataModule
 from benchmark.train.config import resolve_config
-from benchmark.train.recipe import build_trainer, make_recipe, needs_depth, set_determinism, weighted_sequence_loss
+from benchmark.train.recipe import build_trainer, make_recipe, needs_depth, set_determinism
 
 LIGHTNING_TARGET = 0.95
 DATA_TARGET = 3.0
@@ -74,7 +79,7 @@ def bare_loop(recipe, batches) -> float:
     recipe.train()
     t0 = time.perf_counter()
     for batch in batches:
-        loss = weighted_sequence_loss(recipe(batch), batch["labels"], recipe.class_weights)
+        loss = recipe.output_loss(recipe(batch), batch)  # as training_step: the model's own loss where it has one
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
@@ -134,35 +139,77 @@ def force_image_ms(n: int = 128, size=(64, 64), repeats: int = 5) -> float:
     return 1000 * (time.perf_counter() - t0) / repeats
 
 
-def paper_throughput(steps: int = 10) -> list[dict]:
-    """Training images/s of every model at the paper profile's settings, bf16 autocast + channels-last (CUDA)."""
+def synthetic_batch(name: str, batch_size: int, size: tuple[int, int], generator) -> dict:
+    """A random training batch of the network ``name`` (CPU tensors): the inputs of its contract
+    (``registry.example_batch``: ``image`` (B, C, H, W), ``force_image`` (B, 3, H, W) and / or ``force_vector``
+    (B, 9)) plus what any registered loss reads: ``velocities`` (B, 6, 3) m/s (0 to 6 moving steps, then 0) and
+    ``labels`` (B, 6) int64, the dataset's quantiser on those velocities cut at the first stop (so the
+    regression's targets and the sequence labels agree, as in a real batch)."""
+    from benchmark.labels.directions import quantise, terminate
+    from benchmark.registry import example_batch
+
+    batch = example_batch(name, generator=generator, batch_size=batch_size, size=size)
+    moving = torch.arange(6) < torch.randint(0, 7, (batch_size, 1), generator=generator)  # (B, 6): 0-6 steps
+    velocities = 0.5 * torch.randn(batch_size, 6, 3, generator=generator) * moving.unsqueeze(-1)  # (B, 6, 3) m/s
+    batch["velocities"] = velocities
+    batch["labels"] = terminate(torch.from_numpy(quantise(velocities.numpy())))  # (B, 6)
+    return batch
+
+
+def train_rate(recipe, batch: dict, steps: int, *, device: str, autocast_dtype=torch.bfloat16,
+               warmup: int = 3) -> tuple[float, float]:
+    """(samples/s, last loss) of ``steps`` optimiser steps of ``recipe`` on ``batch`` after ``warmup`` untimed
+    ones: the recipe's forward and its ``output_loss`` (the loss training uses for this model) under autocast
+    (``autocast_dtype``; None: off), backward, the recipe's optimiser."""
+    import contextlib
+
+    optimizer = recipe.configure_optimizers()["optimizer"]
+    recipe.train()
+    sync = torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
+    t0 = time.perf_counter()
+    for i in range(warmup + steps):
+        if i == warmup:
+            sync()
+            t0 = time.perf_counter()
+        cast = torch.autocast(device.split(":")[0], dtype=autocast_dtype) if autocast_dtype else contextlib.nullcontext()
+        with cast:
+            loss = recipe.output_loss(recipe(batch), batch)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+    sync()
+    return steps * len(batch["labels"]) / (time.perf_counter() - t0), float(loss.detach())
+
+
+def model_throughput(steps: int = 10, *, device: str = "cuda", profile: str = "paper",
+                     sets=("channels_last=true",), models=None, batch_size: int | None = None,
+                     input_size: int | None = None, tiny: bool = False, autocast_dtype=torch.bfloat16,
+                     warmup: int = 3) -> list[dict]:
+    """Training images/s of every registered network (or ``models``) under ``profile`` + ``sets`` on
+    synthetic batches (:func:`synthetic_batch`, :func:`train_rate`), one row each. ``batch_size`` /
+    ``input_size`` override the profile's; ``tiny``: the registry's tiny kwargs of each model (tests)."""
     import numpy as np
 
-    from benchmark.registry import example_batch, list_models
+    from benchmark.registry import list_models, model_entry
 
     rows = []
-    for name in list_models("network"):
-        config = resolve_config(name, "paper", {"pretrained": "none"}, ["channels_last=true"])
-        recipe = make_recipe(config, np.ones((6, 18), dtype=np.float32)).cuda()
-        opt = recipe.configure_optimizers()["optimizer"]
-        batch = example_batch(name, generator=torch.Generator().manual_seed(0), batch_size=config.batch_size,
-                              size=config.size)
-        batch = {k: v.cuda().contiguous(memory_format=torch.channels_last) for k, v in batch.items()}
-        labels = torch.randint(0, 18, (config.batch_size, 6), device="cuda")
-        for i in range(steps + 3):
-            if i == 3:
-                torch.cuda.synchronize()
-                t0 = time.perf_counter()
-            with torch.autocast("cuda", dtype=torch.bfloat16):
-                loss = weighted_sequence_loss(recipe(batch), labels, recipe.class_weights)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-        torch.cuda.synchronize()
-        rows.append({"model": name, "batch": config.batch_size, "size": config.size[0],
-                     "images_per_s": round(steps * config.batch_size / (time.perf_counter() - t0), 1),
-                     "gpu": torch.cuda.get_device_name(0)})
+    for name in models or list_models("network"):
+        overrides = {"pretrained": "none", "batch_size": batch_size, "input_size": input_size,
+                     "model_kwargs": dict(model_entry(name).tiny_kwargs) if tiny else None}
+        config = resolve_config(name, profile, overrides, list(sets))
+        recipe = make_recipe(config, np.ones((6, 18), dtype=np.float32)).to(device)
+        batch = synthetic_batch(name, config.batch_size, config.size, torch.Generator().manual_seed(0))
+        batch = {k: (v.to(device).contiguous(memory_format=torch.channels_last)
+                     if config.channels_last and v.ndim == 4 else v.to(device)) for k, v in batch.items()}
+        rate, loss = train_rate(recipe, batch, steps, device=device, autocast_dtype=autocast_dtype, warmup=warmup)
+        rows.append({"model": name, "batch": config.batch_size, "size": config.size[0], "images_per_s": round(rate, 1),
+                     "loss": loss, "device": torch.cuda.get_device_name(0) if device.startswith("cuda") else device})
     return rows
+
+
+def paper_throughput(steps: int = 10) -> list[dict]:
+    """Training images/s of every network at the paper profile's settings, bf16 autocast + channels-last (CUDA)."""
+    return model_throughput(steps, device="cuda", profile="paper", sets=("channels_last=true",))
 
 
 def main(argv=None) -> int:
@@ -235,7 +282,8 @@ def main(argv=None) -> int:
     print(f"{'numpy force images, ms / 128':<34}{summary['force_image_ms_per_128']:>14.2f}   < {FORCE_IMAGE_MS}")
     if isinstance(summary.get("paper_throughput"), list):
         for row in summary["paper_throughput"]:
-            print(f"paper profile {row['model']:<14} {row['images_per_s']:>10.1f} images/s ({row['gpu']})")
+            print(f"paper profile {row['model']:<22} {row['images_per_s']:>10.1f} images/s ({row['device']}, "
+                  f"batch {row['batch']}, {row['size']} px)")
     print(json.dumps(summary))
     return 0 if summary["lightning_ok"] and summary["data_ok"] else 1
 

@@ -241,3 +241,92 @@ def test_a_failing_config_is_reported_and_the_rest_still_runs(tiny_dataset, uri)
     assert "out of memory" in result.failed[0].error
     (parent,) = runs_of(uri)
     assert parent.info.status == "FAILED"
+
+
+# ------------------------------------------------------------------------- runs resolved when they start
+
+
+def test_a_finished_nearest_neighbour_run_is_skipped_unless_its_features_differ(tiny_dataset, uri, tmp_path):
+    """A nearest-neighbour run records ``features_from`` resolved (the feature checkpoint's path, its run id in
+    ``features_run``), not what the sweep was given (nothing, or a run id): the sweep resolves it the same way
+    before matching, so the same features are skipped and other features are not."""
+    from conftest import tiny_sets
+
+    runs = tmp_path / "runs"
+    feature_config = resolve_config("resnet", "quick", {"seed": 1, "data": str(tiny_dataset), "max_steps": 3},
+                                    tiny_sets())
+    feature_run = run_one(feature_config, tracking_uri=uri, runs_dir=runs).run_id
+    checkpoint = runs / feature_run / "checkpoints" / "best.ckpt"
+    copied = tmp_path / "elsewhere" / "best.ckpt"  # the same weights under another path: another features_from
+    copied.parent.mkdir()
+    shutil.copy(checkpoint, copied)
+
+    def sweep(*features_from):
+        sets = ["model_kwargs.nhash=1", "model_kwargs.b=8", *(f"model_kwargs.features_from={f}" for f in features_from)]
+        configs = [resolve_config("nearest_neighbour_resnet", "quick", {"seed": 0, "data": str(tiny_dataset)}, sets)]
+        spec = {"models": ["nearest_neighbour_resnet"], "seeds": [0], "profile": "quick", "sets": sets}
+        (outcome,) = run_sweep("grid", configs, spec, tracking_uri=uri, runs_dir=runs).outcomes
+        return outcome.status, outcome.run_id
+
+    status, first = sweep()  # features_from unset: the store's only finished resnet run
+    assert status == "ran"
+    params = MlflowClient(uri).get_run(first).data.params
+    assert params["model_kwargs.features_from"] == str(checkpoint.resolve())
+    assert params["model_kwargs.features_run"] == feature_run
+    assert sweep() == ("skipped", first)
+    assert sweep(feature_run) == ("skipped", first)  # the run id names the same checkpoint
+    assert sweep(checkpoint) == ("skipped", first)
+    status, other = sweep(copied)
+    assert status == "ran" and other != first
+    assert sweep(copied) == ("skipped", other)
+    assert len([r for r in runs_of(uri) if r.data.tags.get("forscene.model") == "nearest_neighbour_resnet"]) == 2
+
+
+def test_a_finished_predicted_depth_run_is_skipped_until_a_newer_depth_run(tiny_dataset, uri, tmp_path, monkeypatch):
+    """``depth=predicted`` without ``depth_model``: the run records the newest depth run's id; the sweep resolves
+    it the same way, so a finished run is skipped while that depth run is the newest, and run again on a newer
+    one (its input would differ). Hand-made runs in the store, ``run_experiment`` faked."""
+    import time
+
+    import benchmark.train.run as run_module
+    from benchmark.depth.train import CHECKPOINT_NAME, DEPTH_EXPERIMENT
+    from benchmark.sweep import config_params
+    from benchmark.tracking import Tracker
+    from benchmark.train.run import RunResult
+
+    checksum = load_manifest(tiny_dataset)["checksum"]
+    client = MlflowClient(uri)
+    depth_experiment = client.create_experiment(DEPTH_EXPERIMENT)
+
+    def depth_run(name: str) -> str:
+        folder = tmp_path / name
+        (folder / "checkpoints").mkdir(parents=True)
+        (folder / "checkpoints" / CHECKPOINT_NAME).write_bytes(b"")  # resolving looks for the file only
+        run = client.create_run(depth_experiment, tags={"forscene.kind": "depth", "dataset.checksum": checksum,
+                                                       "forscene.run_dir": str(folder)})
+        client.set_terminated(run.info.run_id, "FINISHED")
+        time.sleep(0.01)  # the newest by start time
+        return run.info.run_id
+
+    first_depth = depth_run("depth_a")
+    config = resolve_config("resnet_depth", "quick", {"seed": 0, "data": str(tiny_dataset)}, ["depth=predicted"])
+    assert config.depth_model is None
+    done = resolve_config("resnet_depth", "quick", {"seed": 0, "data": str(tiny_dataset)},
+                          ["depth=predicted", f"depth_model={first_depth}"])
+    tracker = Tracker(uri)
+    finished = tracker.start(tags={"forscene.model": "resnet_depth", "dataset.checksum": checksum})
+    tracker.log_params({**config_params(done), "n_train": 1})  # what run_experiment records: the resolved id
+    tracker.end("FINISHED")
+    calls = []
+
+    def fake_run_experiment(config, *, tracking_uri, runs_dir, resume=None, progress=True):
+        calls.append(config.depth_model)
+        return RunResult("fresh", tmp_path, tracking_uri, config, {}, {}, 4, 0.0)
+
+    monkeypatch.setattr(run_module, "run_experiment", fake_run_experiment)
+    assert (run_one(config, tracking_uri=uri, runs_dir=tmp_path / "runs").status, calls) == ("skipped", [])
+    assert run_one(done, tracking_uri=uri, runs_dir=tmp_path / "runs").run_id == finished
+    depth_run("depth_b")
+    outcome = run_one(config, tracking_uri=uri, runs_dir=tmp_path / "runs")
+    assert (outcome.status, outcome.run_id, calls) == ("ran", "fresh", [None])  # the run resolves it itself
+    assert run_one(done, tracking_uri=uri, runs_dir=tmp_path / "runs").run_id == finished  # pinned: still found

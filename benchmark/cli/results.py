@@ -83,7 +83,7 @@ def add_parsers(sub) -> None:
     lb.add_argument("--check", default=None, metavar="EXPECTED.csv",
                     help="compare with an expected-numbers file; exit 1 on a number outside its tolerance")
     lb.add_argument("--data", default=None, help="only the runs of this dataset folder (its checksum; default: every dataset)")
-    lb.add_argument("--reference", default=None, help="the paper's numbers (default: leaderboards/reference.yaml)")
+    lb.add_argument("--reference", default=None, help="the paper's numbers (default: benchmark/reference.yaml, shipped with the package)")
     lb.add_argument("--no-log", action="store_true", help="do not record the outputs as an MLflow run")
     lb.set_defaults(func=cmd_leaderboard)
 
