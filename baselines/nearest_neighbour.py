@@ -34,8 +34,9 @@ and ``nearest_neighbour_resnet``. The features come from a trained CNN-RNN of th
 the same dataset (checksum) and ``held_out`` in the tracking store, one of the same seed if there is one
 (:meth:`NearestNeighbour.prepare`, before the MLflow run exists; it says which run it picked, or how to train
 one). Fitting embeds every training push with that network's ``forward_features`` on the inputs its run
-trained on (its input size and force blob; no mirroring, eval mode, no gradient), then medians, codes and the
-indexes; the test split is predicted by multi-index hashing (the run's headline metrics), and by exact
+trained on (its input size and force blob, and for a network that reads depth the depth source its run read:
+with ``depth=predicted`` the predicted depth of its ``depth_model``, whose checkpoint :meth:`prepare` records as
+``features_depth_from``; no mirroring, eval mode, no gradient), then medians, codes and the indexes; the test split is predicted by multi-index hashing (the run's headline metrics), and by exact
 Hamming search and cosine similarity too (logged as ``test_flat/*`` and ``test_cosine/*``). The fitted index
 is saved in the run's ``model/`` folder (artifact ``model/``) with ``neighbours.json`` naming the feature
 checkpoint and its SHA-256; ``forscene-bench predict --checkpoint runs/<id>/model`` reloads both.
@@ -50,7 +51,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmark.data.format import sha256_file
-from benchmark.errors import CheckpointError
+from benchmark.errors import CheckpointError, ConfigError
 from benchmark.files.atomic import atomic_path
 from benchmark.registry import register_rule
 
@@ -309,10 +310,15 @@ FEATURES_FILE = "neighbours.json"  # what the index was fitted on: the feature c
 EMBED_BATCH = 256  # pushes per forward_features call when embedding a split
 
 
-def push_features(model, config, data_dir, table, batch_size: int = EMBED_BATCH) -> np.ndarray:
+def push_features(model, config, data_dir, table, batch_size: int = EMBED_BATCH, depth_run=None) -> np.ndarray:
     """I of every push of ``table`` (N, D) float32, in table order: ``model.forward_features`` (eval mode, no
     gradient) on the inputs of ``config`` (the run config the network was trained with: input size, depth
-    channel, force blob), read through the dataset's input cache; never mirrored. On the GPU when there is one."""
+    channel and its source, force blob), read through the dataset's input cache; never mirrored. On the GPU when
+    there is one.
+
+    A network that reads depth reads it from the source its run trained on: ``depth=sensor`` the dataset's depth,
+    ``depth=predicted`` the predicted-depth cache of its ``depth_model`` (``depth_run``, a
+    ``benchmark.depth.predicted.DepthRun`` of that run; CheckpointError when it is not given or is another run)."""
     import torch
 
     from benchmark.inputs.batch import make_model_inputs
@@ -321,7 +327,16 @@ def push_features(model, config, data_dir, table, batch_size: int = EMBED_BATCH)
     from benchmark.train.recipe import needs_depth
 
     depth = needs_depth(config.model)
-    split = PushSplit(table, InputCache(data_dir, config.size).ensure(), depth)
+    cache = InputCache(data_dir, config.size).ensure()
+    if depth and config.depth == "predicted":  # the depth its run read, not the sensor's
+        from benchmark.depth.predicted import with_predicted_depth
+
+        if depth_run is None or str(depth_run.run_id) != str(config.depth_model):
+            got = "none" if depth_run is None else f"depth run {depth_run.run_id}"
+            raise CheckpointError(f"the {config.model} feature network was trained on the predicted depth of depth run "
+                                  f"{config.depth_model}; got {got} (NearestNeighbour.prepare resolves it)")
+        cache = with_predicted_depth(cache, depth_run, data_dir)
+    split = PushSplit(table, cache, depth)
     device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
     model = model.to(device).eval()
     out = []
@@ -340,6 +355,13 @@ def _log(message: str) -> None:
     import sys
 
     print(f"[forscene-bench] {message}", file=sys.stderr, flush=True)
+
+
+def _reads_predicted_depth(config) -> bool:
+    """Whether the network of run config ``config`` reads depth and was trained on a depth run's predictions."""
+    from benchmark.train.recipe import needs_depth
+
+    return needs_depth(config.model) and config.depth == "predicted"
 
 
 def _run_dir(run) -> Path | None:
@@ -365,7 +387,10 @@ class NearestNeighbour:
     :meth:`load` for ``forscene-bench predict``.
 
     ``features_from``: a checkpoint path (what :meth:`fit` loads; :meth:`prepare` turns a run id, or nothing,
-    into one); ``features_run``: the run it came from (filled by :meth:`prepare`, for the record); ``nhash``,
+    into one); ``features_run``: the run it came from (filled by :meth:`prepare`, for the record);
+    ``features_depth_from``: when that network reads depth and was trained with ``depth=predicted``, the
+    ``depth.ckpt`` of its ``depth_model`` (filled by :meth:`prepare`): the pushes are embedded on that run's
+    predicted depth, as the network was trained (a sensor-depth network reads the dataset's depth); ``nhash``,
     ``b``, ``nflip``: the multi-hash index (defaults: tables of ``DEFAULT_BITS_PER_TABLE`` bits covering the
     code, ``DEFAULT_NFLIP`` flips); ``keep_features``: also build the cosine index; ``batch_size``: pushes per
     embedding batch. ``seed`` only steers the default choice of feature run (the same seed first).
@@ -377,18 +402,21 @@ class NearestNeighbour:
 
     def __init__(self, seed: int = 0, data_dir: str | None = None, features_from: str | None = None,
                  features_run: str | None = None, nhash: int | None = None, b: int | None = None,
-                 nflip: int = DEFAULT_NFLIP, keep_features: bool = True, batch_size: int = EMBED_BATCH):
+                 nflip: int = DEFAULT_NFLIP, keep_features: bool = True, batch_size: int = EMBED_BATCH,
+                 features_depth_from: str | None = None):
         if int(batch_size) < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
         self.seed, self.data_dir = seed, data_dir
         self.features_from, self.features_run = features_from, features_run
+        self.features_depth_from = features_depth_from
+        self.features_depth_sha256: str | None = None
         self.nhash, self.b, self.nflip = nhash, b, int(nflip)
         self.keep_features, self.batch_size = bool(keep_features), int(batch_size)
         self.index: HashedNeighbours | None = None
         self.features_sha256: str | None = None
         self.feature_dim: int | None = None
         self.multihash_misses: int | None = None  # test queries multi-index hashing found no candidate for
-        self._model = self._config = None
+        self._model = self._config = self._depth_run = None
         self._embedded: tuple[tuple, np.ndarray] | None = None  # (push ids, features) of the last table embedded
 
     # -- resolving features_from (before the MLflow run exists)
@@ -397,7 +425,7 @@ class NearestNeighbour:
         """``config.model_kwargs`` with ``features_from`` resolved to the best checkpoint of a finished
         ``feature_model`` run on this dataset, and ``features_run`` set; a CheckpointError naming the value if
         there is none, or it is another tower, another dataset or another ``held_out``."""
-        from benchmark.train.recipe import load_checkpoint
+        from benchmark.train.recipe import load_checkpoint, needs_depth
 
         kwargs = dict(config.model_kwargs)
         source, checksum = kwargs.get("features_from"), manifest["checksum"]
@@ -444,7 +472,25 @@ class NearestNeighbour:
         what = f"run {run_id}" if run_id else "checkpoint"
         _log(f"{cls.name}: features I from {cls.feature_model} {what} (profile {fconfig.profile}, seed "
              f"{fconfig.seed}): {checkpoint}")
-        return {**kwargs, "features_from": str(checkpoint.resolve()), "features_run": run_id}
+        out = {**kwargs, "features_from": str(checkpoint.resolve()), "features_run": run_id}
+        if _reads_predicted_depth(fconfig):  # embed on the depth its run read: that depth run's predictions
+            if kwargs.get("features_depth_from") is None:
+                from benchmark.depth.predicted import resolve_depth_run
+
+                if fconfig.depth_model is None:
+                    raise CheckpointError(f"{name}: trained with depth=predicted but its config names no depth_model")
+                try:  # gone, unfinished or another dataset's: refused before the run exists
+                    depth_run = resolve_depth_run(tracker.uri, checksum, fconfig.depth_model)
+                except ConfigError as e:
+                    raise ConfigError(f"{name}: its network read the predicted depth of depth run "
+                                      f"{fconfig.depth_model}: {e}") from None
+                out["features_depth_from"] = str(depth_run.checkpoint.resolve())
+            _log(f"{cls.name}: its {cls.feature_model} read predicted depth: embedding with depth run "
+                 f"{fconfig.depth_model}'s ({out['features_depth_from']})")
+        elif kwargs.get("features_depth_from") is not None:
+            reads = f"depth={fconfig.depth}" if needs_depth(fconfig.model) else "it reads no depth"
+            raise CheckpointError(f"features_depth_from: {name} was not trained on predicted depth ({reads})")
+        return out
 
     @classmethod
     def _latest_run(cls, tracker, checksum: str, config):
@@ -488,14 +534,39 @@ class NearestNeighbour:
             if config.model != self.feature_model:
                 raise CheckpointError(f"{self.features_from}: a checkpoint of {config.model!r}; {self.name} needs "
                                       f"{self.feature_model!r}")
+            self._depth_run = self._features_depth_run(config)
             self._model, self._config = model, config
             self.features_sha256 = sha256_file(self.features_from)
         return self._model, self._config
 
+    def _features_depth_run(self, config):
+        """The DepthRun whose predictions the feature network read (``depth=predicted``), else None;
+        CheckpointError when ``features_depth_from`` is missing, is not that run's, or is given for a network
+        that did not read predicted depth."""
+        if not _reads_predicted_depth(config):
+            if self.features_depth_from is not None:
+                raise CheckpointError(f"{self.name}: features_depth_from={self.features_depth_from} but the feature "
+                                      f"network {self.features_from} was not trained on predicted depth")
+            return None
+        from benchmark.data.format import load_manifest
+        from benchmark.depth.predicted import DepthRun, load_depth_model
+
+        if self.features_depth_from is None:
+            raise CheckpointError(f"{self.name}: the feature network {self.features_from} was trained on the predicted "
+                                  f"depth of depth run {config.depth_model}; pass features_depth_from=<that run's "
+                                  "depth.ckpt> (`forscene-bench run` resolves it with NearestNeighbour.prepare)")
+        depth_model = load_depth_model(config.depth_model, self.features_depth_from)  # missing / another run's
+        checksum = load_manifest(self.data_dir)["checksum"]
+        if depth_model.dataset_checksum is not None and depth_model.dataset_checksum != checksum:
+            raise CheckpointError(f"{self.features_depth_from}: the depth network was trained on another dataset "
+                                  f"(checksum {depth_model.dataset_checksum[:12]}, {self.data_dir} is {checksum[:12]})")
+        self.features_depth_sha256 = sha256_file(self.features_depth_from)
+        return DepthRun(str(config.depth_model), checksum, Path(self.features_depth_from))
+
     def embed(self, table) -> np.ndarray:
         """I (N, D) of the pushes of ``table`` (:func:`push_features` with the feature network)."""
         model, config = self._feature_network()
-        return push_features(model, config, self.data_dir, table, self.batch_size)
+        return push_features(model, config, self.data_dir, table, self.batch_size, self._depth_run)
 
     def fit(self, train) -> NearestNeighbour:
         from benchmark.data.format import labels_of
@@ -529,6 +600,8 @@ class NearestNeighbour:
         return {
             "features_from": str(self.features_from), "features_run": self.features_run,
             "features_sha256": self.features_sha256, "feature_model": self.feature_model,
+            "features_depth_from": None if self.features_depth_from is None else str(self.features_depth_from),
+            "features_depth_sha256": self.features_depth_sha256,
             "feature_dim": self.feature_dim, "binarisation": "bit j = I_j > median of I_j over the training pushes",
             "d_bits": index.d_bits, "nhash": index.nhash, "b": index.b, "nflip": index.nflip,
             "n_train": len(index), "cosine": index.cosine is not None, "test_multihash_misses": self.multihash_misses,
@@ -565,7 +638,16 @@ class NearestNeighbour:
         if sha256_file(checkpoint) != digest:
             raise CheckpointError(f"{checkpoint} has changed since {path} was written (SHA-256 differs)")
         model, config = load_checkpoint(checkpoint)
-        return NeighbourPredictor(cls.name, model, index), config
+        predictor = NeighbourPredictor(cls.name, model, index)
+        depth = info.get("features_depth_from")
+        if depth is not None:  # the feature network read predicted depth: `predict` runs this depth network
+            depth = Path(depth)
+            if not depth.is_file():
+                raise CheckpointError(f"{path}: the depth checkpoint of its feature network, {depth}, is gone")
+            if sha256_file(depth) != str(info.get("features_depth_sha256")):
+                raise CheckpointError(f"{depth} has changed since {path} was written (SHA-256 differs)")
+            predictor.depth_checkpoint = depth
+        return predictor, config
 
 
 class NeighbourPredictor:
@@ -574,6 +656,7 @@ class NeighbourPredictor:
 
     def __init__(self, name: str, model, index: HashedNeighbours):
         self.name, self.model, self.index = name, model.eval(), index
+        self.depth_checkpoint: Path | None = None  # the feature network's depth run's (depth=predicted), if any
 
     def predict(self, batch):
         import torch

@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from conftest import TINY_SIZE
 from mlflow.tracking import MlflowClient
 
 from benchmark.data.format import load_manifest
@@ -16,7 +17,6 @@ from benchmark.depth.config import resolve_depth_config
 from benchmark.depth.loss import scale_invariant_loss
 from benchmark.depth.metrics import DepthMetricSums, depth_metrics
 from benchmark.errors import ConfigError
-from conftest import TINY_SIZE
 
 # ------------------------------------------------------------------------------------------------ metrics
 
@@ -167,6 +167,7 @@ def test_depth_train_logs_a_run(depth_run, tiny_dataset):
     assert {"checkpoints/depth.ckpt", "figures/depth_test.png", "metrics/test_depth_metrics.json"} <= artifacts
     _, meta = load_depth_checkpoint(depth_run["folder"] / "runs" / r.info.run_id / "checkpoints" / "depth.ckpt")
     assert meta["dataset_checksum"] == r.data.tags["dataset.checksum"] and meta["input_size"] == [TINY_SIZE] * 2
+    assert meta["run_id"] == r.info.run_id  # what `predict` and the nearest neighbour check a depth checkpoint by
     assert "abs_rel" in depth_run["stdout"] and "median floor" in depth_run["stdout"]
 
 
@@ -208,26 +209,183 @@ def test_data_module_reads_predicted_depth_of_the_right_size_and_scale(depth_run
     np.testing.assert_array_equal(again.splits["test"].__getitems__([0])["depth"].numpy(), raw["depth"][:1].numpy())
 
 
-def test_run_with_predicted_depth_records_the_depth_run_it_read(depth_run, tiny_dataset, tmp_path):
+@pytest.fixture(scope="module")
+def predicted_run(depth_run, tiny_dataset) -> dict:
+    """A 2-step `run --model resnet_depth --set depth=predicted` into the depth run's store and runs folder."""
     import contextlib
     import io
+    import re
 
-    from benchmark import cli
     from conftest import tiny_sets
 
+    from benchmark import cli
+
+    runs = depth_run["folder"] / "runs"
     threads = torch.get_num_threads()
     with contextlib.redirect_stdout(io.StringIO()) as out:
         rc = cli.main(["run", "--model", "resnet_depth", "--data", str(tiny_dataset), "--tracking-uri", depth_run["uri"],
-                       "--runs-dir", str(tmp_path / "runs"), "--max-steps", "2", "--no-progress", "--no-verify",
-                       *sum((["--set", s] for s in tiny_sets(depth="predicted", threads=1)), [])])
+                       "--runs-dir", str(runs), "--max-steps", "2", "--no-progress", "--no-verify",
+                       *[arg for s in tiny_sets(depth="predicted", threads=1) for arg in ("--set", s)]])
     torch.set_num_threads(threads)
     assert rc == 0, out.getvalue()
+    run_id = re.search(r"MLflow run id: (\w+)", out.getvalue()).group(1)
+    return {"run_id": run_id, "checkpoint": runs / run_id / "checkpoints" / "best.ckpt", "runs": runs}
+
+
+def test_run_with_predicted_depth_records_the_depth_run_it_read(predicted_run, depth_run, tiny_dataset):
     client = MlflowClient(tracking_uri=depth_run["uri"])
-    run = client.search_runs([client.get_experiment_by_name("forscene-bench").experiment_id])[0]
+    run = client.get_run(predicted_run["run_id"])
     assert run.info.status == "FINISHED"
     assert (run.data.params["depth"], run.data.params["depth_model"]) == ("predicted", depth_run["run_id"])
     index = tiny_dataset / "cache" / "predicted-depth" / depth_run["run_id"] / f"{TINY_SIZE}x{TINY_SIZE}" / "index.json"
     assert index.is_file()  # the prediction the run read, cached beside the input cache
+
+
+# ------------------------------------------------------------------------------------------------ predict
+
+
+def _cli(capsys, *argv):
+    from benchmark import cli
+
+    rc = cli.main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def _query(tiny_dataset, r, out_png) -> list:
+    """`predict` arguments of the push ``r`` of the push table (no --checkpoint, no --depth)."""
+    return ["predict", "--image", tiny_dataset / r.rgb_path, "--box", f"{r.box_x0},{r.box_y0},{r.box_x1},{r.box_y1}",
+            "--point", f"{r.impact_u},{r.impact_v}", "--azimuth", r.azimuth_deg,
+            "--impulse", math.hypot(r.force_x, r.force_y), "--out", out_png]
+
+
+def test_predict_runs_the_depth_network_of_a_predicted_depth_run(capsys, in_tmp, predicted_run, depth_run,
+                                                                  tiny_dataset):
+    """No --depth: the query image's depth is the depth run's prediction, the number the run's cache holds for
+    it, so `predict` repeats the run's own test prediction (found beside the run: no tracking store here)."""
+    import json
+
+    import pandas as pd
+
+    from benchmark.data.format import load_pushes
+    from benchmark.depth.predicted import PREDICTED_FORMAT, load_depth_model
+    from benchmark.files.images import read_rgb
+    from benchmark.labels.directions import describe
+
+    run_dir = predicted_run["runs"] / predicted_run["run_id"]
+    preds = pd.read_parquet(run_dir / "predictions" / "test_predictions.parquet").set_index("push_id")
+    test = load_pushes(tiny_dataset).query("split == 'test'").reset_index(drop=True)
+    folder = tiny_dataset / "cache" / "predicted-depth" / depth_run["run_id"] / f"{TINY_SIZE}x{TINY_SIZE}"
+    index = json.loads((folder / "index.json").read_text())
+    assert index["format"] == PREDICTED_FORMAT
+    cached = np.load(folder / "depth.npy")
+    model = load_depth_model(depth_run["run_id"], depth_run["folder"] / "runs" / depth_run["run_id"] / "checkpoints"
+                             / "depth.ckpt")
+    for i in (0, 2):
+        r = test.iloc[i]
+        query = model.depth_mm(read_rgb(tiny_dataset / r.rgb_path), TINY_SIZE)  # (H, W) uint16 mm
+        assert query.dtype == np.uint16 and query.shape == (TINY_SIZE, TINY_SIZE)
+        np.testing.assert_allclose(query.astype(int), cached[index["images"].index(r.rgb_path)].astype(int), atol=1)
+        rc, out, err = _cli(capsys, *_query(tiny_dataset, r, in_tmp / "q.png"), "--checkpoint", predicted_run["checkpoint"])
+        assert rc == 0, err
+        assert f"depth: predicted by depth run {depth_run['run_id']}" in out
+        steps = [line.split(": ", 1)[1] for line in out.splitlines() if line.strip().startswith("step ")]
+        assert steps == describe([int(preds.loc[r.push_id, f"pred_{t}"]) for t in range(6)])
+
+
+def test_predict_with_predicted_depth_refusals_and_the_tracking_store(capsys, in_tmp, predicted_run, depth_run,
+                                                                     tiny_dataset):
+    import shutil
+
+    from benchmark.data.format import load_pushes
+
+    r = load_pushes(tiny_dataset).query("split == 'test'").iloc[1]
+    query = _query(tiny_dataset, r, in_tmp / "q.png")
+    ckpt = predicted_run["checkpoint"]
+    rc, _, err = _cli(capsys, *query, "--checkpoint", ckpt, "--depth", tiny_dataset / r.depth_path)
+    assert rc == 2 and "trained on predicted depth" in err and "drop --depth" in err
+    # a checkpoint moved away from its runs folder, no store: the depth checkpoint is not found, and said so
+    moved = in_tmp / "elsewhere" / "best.ckpt"
+    moved.parent.mkdir()
+    shutil.copy(ckpt, moved)
+    rc, _, err = _cli(capsys, *query, "--checkpoint", moved)
+    assert rc == 2 and f"depth_model {depth_run['run_id']}" in err and "depth.ckpt) is missing" in err, err
+    assert "--depth-checkpoint" in err and "Traceback" not in err
+    assert not (in_tmp / "runs").exists()  # the default store was looked for, not created
+    # ... found through the tracking store (the depth run's folder tag)
+    rc, out, err = _cli(capsys, *query, "--checkpoint", moved, "--tracking-uri", depth_run["uri"])
+    assert rc == 0, err
+    assert f"depth: predicted by depth run {depth_run['run_id']}" in out
+    # ... or named; a missing file and another run's checkpoint are refused
+    depth_ckpt = depth_run["folder"] / "runs" / depth_run["run_id"] / "checkpoints" / "depth.ckpt"
+    rc, out, err = _cli(capsys, *query, "--checkpoint", moved, "--depth-checkpoint", depth_ckpt)
+    assert rc == 0 and str(depth_ckpt) in out, err
+    rc, _, err = _cli(capsys, *query, "--checkpoint", moved, "--depth-checkpoint", in_tmp / "gone.ckpt")
+    assert rc == 2 and "gone.ckpt is missing" in err, err
+    other = in_tmp / "other.ckpt"
+    state = torch.load(depth_ckpt, weights_only=True)
+    torch.save({**state, "run_id": "f" * 32}, other)
+    rc, _, err = _cli(capsys, *query, "--checkpoint", moved, "--depth-checkpoint", other)
+    assert rc == 2 and f"a checkpoint of depth run {'f' * 32}, not of depth_model {depth_run['run_id']}" in err, err
+
+
+# ------------------------------------------------------------------------------------------- nearest neighbour
+
+
+def test_nearest_neighbour_embeds_on_the_depth_its_feature_network_read(predicted_run, depth_run, tiny_dataset,
+                                                                         tmp_path):
+    """A nearest neighbour over a depth=predicted network's features embeds on that depth run's prediction (the
+    registered ones search alexnet / resnet, which read no depth: a resnet_depth one is made here, unregistered)."""
+    import copy
+
+    from baselines.nearest_neighbour import NearestNeighbour, _registered, push_features
+    from benchmark.data.format import load_pushes
+    from benchmark.depth.predicted import resolve_depth_run
+    from benchmark.errors import CheckpointError
+    from benchmark.inputs.config import InputConfig
+    from benchmark.inputs.datamodule import ForSceneDataModule
+    from benchmark.tracking import Tracker
+    from benchmark.train.config import resolve_config
+    from benchmark.train.recipe import load_checkpoint
+
+    cls = _registered("nearest_neighbour_resnet_depth", "resnet_depth")
+    config = resolve_config("nearest_neighbour_resnet", "quick", {"data": str(tiny_dataset)},
+                            [f"model_kwargs.features_from={predicted_run['run_id']}"])
+    manifest = load_manifest(tiny_dataset)
+    kwargs = cls.prepare(config, Tracker(depth_run["uri"]), manifest)
+    depth_ckpt = (depth_run["folder"] / "runs" / depth_run["run_id"] / "checkpoints" / "depth.ckpt").resolve()
+    assert kwargs["features_depth_from"] == str(depth_ckpt)
+    nn = cls(seed=0, data_dir=str(tiny_dataset), **kwargs)
+    table = load_pushes(tiny_dataset)
+    train, test = (table[table["split"] == s].reset_index(drop=True) for s in ("train", "test"))
+    nn.fit(train)
+    assert nn.predict(test).shape == (len(test), 6)
+    # the features are those of the inputs the network was trained on: the data module with predicted depth
+    model, fconfig = load_checkpoint(predicted_run["checkpoint"])
+    assert (fconfig.depth, fconfig.depth_model) == ("predicted", depth_run["run_id"])
+    dm = ForSceneDataModule(tiny_dataset, InputConfig(size=fconfig.size, depth=True, depth_source="predicted",
+                                                      force_sigma_min_px=fconfig.force_sigma_min_px),
+                            depth_run=resolve_depth_run(depth_run["uri"], manifest["checksum"], fconfig.depth_model))
+    dm.setup("fit")
+    part = dm.splits["test"]
+    with torch.no_grad():
+        expected = model.forward_features(dm.on_after_batch_transfer(part.__getitems__(list(range(len(part)))), 0))
+    np.testing.assert_allclose(nn.embed(test), expected.numpy(), rtol=1e-4, atol=1e-5)
+    on_sensor = copy.deepcopy(fconfig)
+    on_sensor.depth = "sensor"  # the same network on the rendered depth: another embedding
+    assert not np.allclose(push_features(model, on_sensor, tiny_dataset, test), expected.numpy(), atol=1e-3)
+    state = nn.state()
+    assert state["features_depth_from"] == str(depth_ckpt) and len(state["features_depth_sha256"]) == 64
+    # saved and reloaded for `predict`: the predictor carries the depth checkpoint
+    nn.save(tmp_path / "model")
+    predictor, loaded = cls.load(tmp_path / "model")
+    assert predictor.depth_checkpoint == depth_ckpt and loaded.depth == "predicted"
+    # refusals: no depth checkpoint for a depth=predicted network, or another depth run's
+    with pytest.raises(CheckpointError, match="pass features_depth_from"):
+        cls(data_dir=str(tiny_dataset), features_from=kwargs["features_from"]).fit(train)
+    with pytest.raises(CheckpointError, match="trained on the predicted depth of depth run"):
+        push_features(model, fconfig, tiny_dataset, test)  # no depth run given
+    assert issubclass(cls, NearestNeighbour)
 
 
 # ------------------------------------------------------------------------------------------------ refusals
@@ -283,3 +441,26 @@ def test_depth_source_keys_and_profiles():
     assert resolve_depth_config("quick").si_lambda == 0.5 and resolve_depth_config("paper").input_size == 224
     with pytest.raises(ConfigError, match="si_lambda"):
         resolve_depth_config("quick", sets=["si_lambda=2"])
+
+
+def test_depth_config_reads_values_as_the_run_config_does():
+    from benchmark.depth.config import OWN_NUMBERS, SHARED_KEYS, DepthConfig
+    from benchmark.train.config import RunConfig
+
+    depth, run = DepthConfig(), RunConfig()
+    assert set(SHARED_KEYS) | set(OWN_NUMBERS) == set(depth.to_dict())  # every key has a rule
+    for key in SHARED_KEYS:  # the run config's rule fits: the same type of default
+        assert type(getattr(depth, key)) is type(getattr(run, key)), key
+    c = resolve_depth_config("quick", sets=["lr=1e-3", "threads=null", "input_size=[64, 96]", "si_lambda=1",
+                                            "precision=32"])
+    assert (c.lr, c.threads, c.input_size, c.si_lambda, c.precision) == (1e-3, None, [64, 96], 1.0, "32")
+    assert isinstance(c.si_lambda, float)
+    for text, match in [("decoder_width=2.5", "decoder_width must be an integer"),
+                        ("si_lambda=abc", "si_lambda must be a number"),
+                        ("batch_size=true", "batch_size must be an integer"),
+                        ("hflip=3", "hflip must be true or false"),
+                        ("input_size=[0, 64]", "at least 32 px"),
+                        ("max_steps=null", "max_steps may not be null"),
+                        ("colour=red", "unknown depth config key 'colour'")]:
+        with pytest.raises(ConfigError, match=match):
+            resolve_depth_config("quick", sets=[text])

@@ -156,3 +156,61 @@ def test_load_names_a_missing_or_corrupt_file(tmp_path):
     (tmp_path / "nn" / META_FILE).write_bytes(b"garbage")
     with pytest.raises(CheckpointError, match=f"{META_FILE} is unreadable"):
         HashedNeighbours.load(tmp_path / "nn")
+
+
+# ------------------------------------------------------------------------- the feature network's depth source
+
+
+class MeanDepth:
+    """A stand-in feature network: I = the mean of the depth channel of each push's image (B, 1)."""
+
+    def to(self, device):
+        return self
+
+    def eval(self):
+        return self
+
+    def forward_features(self, batch):
+        return batch["image"][:, 4].mean(dim=(1, 2))[:, None]
+
+
+def test_push_features_read_the_depth_source_of_the_feature_networks_run(tiny_dataset):
+    """depth=sensor: the dataset's depth; depth=predicted: its depth run's predicted-depth cache (a hand-made one
+    here, 2 m everywhere), and a refusal without that run."""
+    import copy
+
+    from conftest import TINY_SIZE
+
+    from baselines.nearest_neighbour import push_features
+    from benchmark.data.format import load_manifest, load_pushes
+    from benchmark.depth.predicted import PREDICTED_FORMAT, DepthRun
+    from benchmark.files.atomic import write_json
+    from benchmark.inputs.batch import DEPTH_CENTRE, DEPTH_MAX_M, DEPTH_SCALE
+    from benchmark.inputs.cache import InputCache
+    from benchmark.train.config import RunConfig
+
+    table = load_pushes(tiny_dataset).query("split == 'test'").reset_index(drop=True)
+    sensor = RunConfig(model="resnet_depth")
+    sensor.input_size = TINY_SIZE
+    cache = InputCache(tiny_dataset, TINY_SIZE).ensure()
+    rows = [cache.image_index[p] for p in table["rgb_path"]]
+    channel = (np.clip(cache.depth[rows] / 1000.0, 0, DEPTH_MAX_M) / DEPTH_MAX_M - DEPTH_CENTRE) / DEPTH_SCALE
+    np.testing.assert_allclose(push_features(MeanDepth(), sensor, tiny_dataset, table)[:, 0],
+                               channel.mean(axis=(1, 2)), rtol=1e-5)
+
+    checksum = load_manifest(tiny_dataset)["checksum"]
+    folder = tiny_dataset / "cache" / "predicted-depth" / "handmade" / f"{TINY_SIZE}x{TINY_SIZE}"
+    folder.mkdir(parents=True, exist_ok=True)
+    images = sorted(cache.image_index, key=cache.image_index.get)
+    np.save(folder / "depth.npy", np.full((len(images), TINY_SIZE, TINY_SIZE), 2000, dtype=np.uint16))
+    write_json(folder / "index.json", {"format": PREDICTED_FORMAT, "depth_run": "handmade",
+                                       "dataset_checksum": checksum, "images": images})
+    predicted = copy.deepcopy(sensor)
+    predicted.depth, predicted.depth_model = "predicted", "handmade"
+    run = DepthRun("handmade", checksum, tiny_dataset / "never-read.ckpt")  # the cache is built: not read
+    features = push_features(MeanDepth(), predicted, tiny_dataset, table, depth_run=run)[:, 0]
+    np.testing.assert_allclose(features, (2.0 / DEPTH_MAX_M - DEPTH_CENTRE) / DEPTH_SCALE, rtol=1e-6)  # -1
+    with pytest.raises(CheckpointError, match="predicted depth of depth run handmade; got none"):
+        push_features(MeanDepth(), predicted, tiny_dataset, table)
+    with pytest.raises(CheckpointError, match="got depth run other"):
+        push_features(MeanDepth(), predicted, tiny_dataset, table, depth_run=DepthRun("other", checksum, run.checkpoint))

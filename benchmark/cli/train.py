@@ -58,7 +58,15 @@ def add_parsers(sub) -> None:
                    help="force level 1..n-levels, used when --impulse is not given: |J| = level x 0.22 N s "
                         "(the geometric mean of the generator's unit impulses)")
     p.add_argument("--n-levels", type=int, default=3, help="number of magnitude levels (the dataset's: 3)")
-    p.add_argument("--depth", default=None, help="depth PNG, uint16 millimetres (needed by the _depth models)")
+    p.add_argument("--depth", default=None,
+                   help="depth PNG, uint16 millimetres (needed by the _depth models trained on sensor depth; a model "
+                        "trained with depth=predicted runs its depth run's network on --image instead)")
+    p.add_argument("--depth-checkpoint", default=None, metavar="PATH",
+                   help="depth=predicted models: the depth run's depth.ckpt (default: <runs>/<depth_model>/checkpoints/"
+                        "depth.ckpt beside the checkpoint's run folder, or the run's own in the tracking store)")
+    p.add_argument("--tracking-uri", default=None,
+                   help="depth=predicted models: the store to find the depth run in (default: $MLFLOW_TRACKING_URI or "
+                        "sqlite:///runs/mlflow.db; never created)")
     p.add_argument("--out", default=None, help="output drawing PNG (default: <image stem>_prediction.png)")
     p.set_defaults(func=cmd_predict)
 
@@ -70,8 +78,8 @@ def add_parsers(sub) -> None:
 
 
 def cmd_run(args) -> int:
-    from benchmark.train.run import run_experiment
     from benchmark.train.config import resolve_config
+    from benchmark.train.run import run_experiment
 
     sets = [f"model_kwargs.{s.strip()}" if s.split("=", 1)[0].strip() == "features_from" else s  # the NN's kwarg
             for s in args.set]
@@ -99,6 +107,7 @@ def cmd_run(args) -> int:
 
 def cmd_evaluate(args) -> int:
     import json
+    import math
 
     from benchmark.eval.predictions import score_predictions, summary_table
 
@@ -106,7 +115,7 @@ def cmd_evaluate(args) -> int:
     print(summary_table(scores).to_string())
     if args.json:
         metrics = scores["predictions"]
-        print(json.dumps({k: (None if isinstance(v, float) and v != v else v) for k, v in metrics.items()}))
+        print(json.dumps({k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in metrics.items()}))
     return 0
 
 
@@ -143,19 +152,50 @@ def _query_impulse(args) -> float:
     return args.level * UNIT_IMPULSE_NS
 
 
+def _runs_folder_of(path: Path) -> Path | None:
+    """The runs folder holding the run of a ``predict --checkpoint`` path (``<runs>/<id>/checkpoints/X.ckpt``,
+    ``<runs>/<id>/model`` or ``<runs>/<id>``), where ``depth train`` also writes its runs by default; None if
+    the path is not laid out so."""
+    path = path.resolve()
+    if path.is_file():
+        return path.parents[2] if path.parent.name == "checkpoints" and len(path.parents) > 2 else None
+    return (path.parent if path.name == "model" else path).parent
+
+
+def _query_depth_model(args, model, config):
+    """The depth network a ``depth=predicted`` model read (``benchmark.depth.predicted.network_depth_model``):
+    ``--depth-checkpoint``, else the checkpoint a nearest-neighbour run recorded for its feature network, else the
+    depth run's folder beside the checkpoint's run, else the run's own in the tracking store. CheckpointError
+    naming the file when it is missing."""
+    from benchmark.depth.predicted import network_depth_model
+    from benchmark.errors import CheckpointError
+    from benchmark.tracking import resolve_tracking_uri
+
+    checkpoint = args.depth_checkpoint or getattr(model, "depth_checkpoint", None)
+    runs = _runs_folder_of(Path(args.checkpoint))
+    try:
+        return network_depth_model(config, checkpoint=checkpoint, runs_dirs=[runs] if runs is not None else [],
+                                   tracking_uri=resolve_tracking_uri(args.tracking_uri))
+    except CheckpointError as e:
+        hint = "" if checkpoint is not None else (" (pass --depth-checkpoint PATH: the depth run's "
+                                                  "checkpoints/depth.ckpt, written by `forscene-bench depth train`)")
+        raise CheckpointError(f"{e}{hint}") from None
+
+
 def cmd_predict(args) -> int:
     import math
 
     import torch
 
     from benchmark.cli.args import parse_vector
+    from benchmark.cli.data import check_png_out
     from benchmark.errors import QueryError
     from benchmark.eval.figures import Sample, draw_prediction
     from benchmark.files.images import read_depth, read_rgb
-    from benchmark.inputs.batch import make_model_inputs, query_batch
+    from benchmark.inputs.batch import make_model_inputs, query_batch, raw_batch
+    from benchmark.inputs.cache import resize_rgb
     from benchmark.labels.directions import describe
     from benchmark.train.recipe import load_predictor, needs_depth
-    from benchmark.cli.data import check_png_out
 
     box = _parse_box(args.box)
     u, v = parse_vector(args.point, 2, "--point")
@@ -174,18 +214,33 @@ def cmd_predict(args) -> int:
     model, config = load_predictor(args.checkpoint)  # config: the network's inputs (the NN's feature network)
     model_name = getattr(model, "name", config.model)
     use_depth = needs_depth(config.model)
-    if use_depth and depth is None:
+    predicted = use_depth and config.depth == "predicted"  # trained on a depth run's predictions: run that network
+    if args.depth_checkpoint is not None and not predicted:
+        raise QueryError(f"--depth-checkpoint: model {config.model!r} was not trained on predicted depth "
+                         f"({'depth=' + config.depth if use_depth else 'it reads no depth'})")
+    if predicted and depth is not None:
+        raise QueryError(f"--depth: model {config.model!r} was trained on predicted depth (depth run "
+                         f"{config.depth_model}): it reads that network's prediction for --image, not a depth file; "
+                         "drop --depth")
+    if use_depth and not predicted and depth is None:
         raise QueryError(f"model {config.model!r} reads depth: pass --depth PNG (uint16 millimetres)")
     if depth is not None and depth.shape != rgb.shape[:2]:
         raise QueryError(f"--depth: {depth.shape[1]}x{depth.shape[0]} does not match the image's {src_w}x{src_h}")
 
-    raw = query_batch(rgb, box, (int(u), int(v)), args.azimuth, impulse, config.size,
-                      depth=depth if use_depth else None)  # resized as the input cache does
+    if predicted:
+        depth_model = _query_depth_model(args, model, config)
+        raw = raw_batch(resize_rgb(rgb, config.size)[None], [box], [(int(u), int(v))], [args.azimuth], [impulse],
+                        [[src_h, src_w]], depth=depth_model.depth_mm(rgb, config.size)[None])  # as the cache holds it
+    else:
+        raw = query_batch(rgb, box, (int(u), int(v)), args.azimuth, impulse, config.size,
+                          depth=depth if use_depth else None)  # resized as the input cache does
     with torch.no_grad():
         labels = model.predict(make_model_inputs(raw, use_depth, config.force_sigma_min_px))[0].numpy()
     names = describe(labels)
     print(f"model {model_name} ({args.checkpoint}); force azimuth {args.azimuth:g} deg, |J| {impulse:.3g} N s "
           f"at ({int(u)}, {int(v)})")
+    if predicted:
+        print(f"depth: predicted by depth run {depth_model.run_id} ({depth_model.checkpoint})")
     for t, name in enumerate(names):
         print(f"  step {t}: {name}")
     draw_prediction(Sample(rgb, tuple(box), (int(u) + 0.5, int(v) + 0.5), args.azimuth, impulse,

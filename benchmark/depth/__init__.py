@@ -11,8 +11,9 @@ predictions to the ``_depth`` models:
 * ``config.py``: :class:`DepthConfig` and its profiles (``quick``, ``paper``);
 * ``train.py``: ``forscene-bench depth train``: the Lightning recipe, the MLflow run, the weights-only
   checkpoint;
-* ``predicted.py``: which depth run a CNN-RNN run reads (``depth_model``), and the predicted-depth cache
-  beside the input cache (uint16 mm, the same size and scale as the sensor depth it replaces).
+* ``predicted.py``: which depth run a CNN-RNN run reads (``depth_model``), the predicted-depth cache
+  beside the input cache (uint16 mm, the same size and scale as the sensor depth it replaces), and the same
+  prediction for one query image (``forscene-bench predict``).
 
 Heavy backends (torch, Lightning, MLflow) are imported inside the modules that use them; importing this
 package imports nothing.

@@ -3,6 +3,9 @@
 Resolved as a run config is (``benchmark.train.config``): the dataclass defaults, then the profile
 (:data:`PROFILES`, kept here rather than in ``configs/``, whose files are the CNN-RNN runs' profiles), then the
 command-line options (``--seed``, ``--max-steps``, ``--pretrained``, ``--data``), then ``--set KEY=VALUE``.
+Values are read as a run config's are: ``--set`` through ``benchmark.train.config.parse_override``, and every
+key the two configs share (:data:`SHARED_KEYS`: ``lr``, ``threads``, ``input_size`` ...) coerced by the run
+config's own rule; only the four depth-only numbers (:data:`OWN_NUMBERS`) are checked here.
 The flat form (:meth:`DepthConfig.to_dict`) is what the MLflow run's params and ``config.yaml`` hold, and what
 the checkpoint stores.
 
@@ -21,6 +24,11 @@ from dataclasses import dataclass, fields
 
 from benchmark.errors import ConfigError
 from benchmark.inputs.config import as_size
+from benchmark.train.config import ACCELERATORS, PRECISIONS, parse_override
+from benchmark.train.config import KEYS as RUN_KEYS
+from benchmark.train.config import (
+    _coerce as coerce_run_key,  # private there; see SHARED_KEYS
+)
 
 DEFAULT_PROFILE = "quick"
 
@@ -67,42 +75,33 @@ PROFILES: dict[str, dict] = {
               "lr_final": 1e-5, "pretrained": "imagenet", "val_every_n_epochs": 10, "log_every_n_steps": 50},
 }
 _DEFAULTS = DepthConfig().to_dict()
-_NULLABLE = ("data", "threads")
+# keys a run config has too, with the same meaning and type: coerced by benchmark.train.config's own rule, so
+# `--set lr=1e-3`, `threads=null` or `input_size=[64, 96]` read the same in `depth train` as in `run`
+SHARED_KEYS = tuple(k for k in _DEFAULTS if k in RUN_KEYS)
+# the depth run's own keys, all numbers, and their type (every DepthConfig key is in one of the two; tested)
+OWN_NUMBERS = {"si_lambda": float, "decoder_width": int, "log_every_n_steps": int, "figure_images": int}
 
 
 def _coerce(key: str, value, source: str):
-    default = _DEFAULTS[key]
-    if key == "input_size":
-        ok = (isinstance(value, int) and not isinstance(value, bool) and value > 0) or (
-            isinstance(value, (list, tuple)) and len(value) == 2 and all(isinstance(v, int) and v > 0 for v in value))
-        if not ok:
-            raise ConfigError(f"{source}: input_size must be a positive int or [H, W], got {value!r}")
-        return list(value) if isinstance(value, (list, tuple)) else value
-    if value is None:
-        if key in _NULLABLE:
-            return None
-        raise ConfigError(f"{source}: {key} may not be null")
-    if isinstance(default, bool):
-        if not isinstance(value, bool):
-            raise ConfigError(f"{source}: {key} must be true or false, got {value!r}")
-    elif isinstance(default, int) or key == "threads":
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{source}: {key} must be an integer, got {value!r}")
-    elif isinstance(default, float):
-        if isinstance(value, str):
-            try:
-                value = float(value)
-            except ValueError:
-                pass
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise ConfigError(f"{source}: {key} must be a number, got {value!r}")
-        value = float(value)
-    elif not isinstance(value, str):
-        value = str(value)
-    return value
+    """``value`` checked against the key's type: a shared key by the run config's rule (train.config's
+    ``_coerce``), a depth-only key as an int or a float (ints accepted for floats; YAML 1.1's "1e-3" string too)."""
+    if key in SHARED_KEYS:
+        return coerce_run_key(key, value, source)
+    kind = OWN_NUMBERS[key]
+    if kind is float and isinstance(value, str):
+        try:
+            value = float(value)
+        except ValueError:
+            pass
+    ok = not isinstance(value, bool) and isinstance(value, (int, float) if kind is float else int)
+    if not ok or (kind is float and not math.isfinite(value)):
+        raise ConfigError(f"{source}: {key} must be {'a number' if kind is float else 'an integer'}, got {value!r}")
+    return kind(value)
 
 
 def apply_mapping(config: DepthConfig, values: dict, source: str) -> DepthConfig:
+    """Set ``config``'s fields from ``values``; ConfigError names an unknown key (train.config's
+    ``apply_mapping`` knows only the run config's keys)."""
     if not isinstance(values, dict):
         raise ConfigError(f"{source}: expected a mapping of depth config keys, got {type(values).__name__}")
     for key, value in values.items():
@@ -114,8 +113,6 @@ def apply_mapping(config: DepthConfig, values: dict, source: str) -> DepthConfig
 
 def check_depth_config(config: DepthConfig) -> None:
     """ConfigError naming the key for a value out of range (before any run or cache is made)."""
-    from benchmark.train.config import ACCELERATORS, PRECISIONS
-
     for key in ("batch_size", "eval_batch_size", "max_steps", "decoder_width", "val_every_n_epochs",
                 "log_every_n_steps"):
         if getattr(config, key) < 1:
@@ -135,16 +132,18 @@ def check_depth_config(config: DepthConfig) -> None:
         raise ConfigError(f"precision must be one of {', '.join(PRECISIONS)}; got {config.precision!r}")
     if config.threads is not None and config.threads < 1:
         raise ConfigError(f"threads must be >= 1 or null, got {config.threads}")
-    if min(config.size) < 32:
+    try:
+        size = config.size
+    except ValueError:  # a non-positive side: the run config's coercion lets [0, 64] through to as_size
+        size = (0, 0)
+    if min(size) < 32:
         raise ConfigError(f"input_size {config.input_size!r}: the ResNet-18 encoder needs at least 32 px")
 
 
 def resolve_depth_config(profile: str = DEFAULT_PROFILE, overrides: dict | None = None,
                          sets: list[str] | tuple[str, ...] = ()) -> DepthConfig:
     """The depth config of ``profile`` (quick | paper), then ``overrides`` (CLI options, None skipped), then
-    ``sets`` (``KEY=VALUE``, VALUE as YAML)."""
-    from benchmark.train.config import parse_override
-
+    ``sets`` (``KEY=VALUE``, VALUE as YAML: train.config's ``parse_override``)."""
     if profile not in PROFILES:
         raise ConfigError(f"unknown depth profile {profile!r}; known: {', '.join(PROFILES)}")
     config = DepthConfig(profile=profile)

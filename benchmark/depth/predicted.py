@@ -21,6 +21,12 @@ image order of the input cache, the network's input size). The network sees each
 in a temporary folder renamed into place (``files.atomic.atomic_folder``); rebuilt when the index names another
 dataset checksum, run or image order, or the array is corrupt. :func:`with_predicted_depth` gives the data
 module an input cache whose ``depth`` is the prediction.
+
+One image (``forscene-bench predict`` of a ``depth=predicted`` network): :func:`network_depth_model` loads the
+depth network its run config names (``depth_model``; the checkpoint found by :func:`locate_depth_checkpoint`,
+or given), and :meth:`DepthModel.depth_mm` predicts the query image as the cache predicts a dataset image
+(resized to the network's input as the input cache resizes it, then :func:`predicted_mm`, the one rule both
+use). A depth checkpoint records its ``run_id``; one of another run is refused.
 """
 
 from __future__ import annotations
@@ -32,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmark.errors import ConfigError, DatasetError
+from benchmark.errors import CheckpointError, ConfigError, DatasetError
 
 PREDICTED_FORMAT = "forscene-predicted-depth/1"
 DEPTH_SOURCES = ("sensor", "predicted")
@@ -110,6 +116,22 @@ def resolve_depth_run(tracking_uri: str, checksum: str, run_id: str | None = Non
     return DepthRun(run.info.run_id, checksum, _checkpoint_of(client, run))
 
 
+def predicted_mm(net, rgb: np.ndarray, size, batch_size: int = 64, device=None) -> np.ndarray:
+    """The one rule from images to predicted depth, for the cache and for a ``predict`` query: (B, h', w', 3)
+    uint8 images at the depth network's input size -> (B, H, W) uint16 mm at ``size`` (the network's metres,
+    clipped to [0.1, 8] m, resized with ``cv2.INTER_LINEAR`` when (h', w') differs, rounded to mm)."""
+    from benchmark.depth.train import predict_depth_m
+    from benchmark.inputs.config import as_size
+
+    h, w = as_size(size)
+    pred = predict_depth_m(net, rgb, batch_size, device)  # (B, h', w') metres, clipped
+    if pred.shape[1:] != (h, w):
+        import cv2
+
+        pred = np.stack([cv2.resize(p, (w, h), interpolation=cv2.INTER_LINEAR) for p in pred])
+    return np.clip(np.round(pred * 1000.0), 1, 65535).astype(np.uint16)
+
+
 class PredictedDepthCache:
     """The predicted depth of every image of one dataset at one size, by one depth run (module docstring).
 
@@ -164,7 +186,7 @@ class PredictedDepthCache:
         clean_stale_temporaries(self.folder)
         import torch
 
-        from benchmark.depth.train import load_depth_checkpoint, predict_depth_m
+        from benchmark.depth.train import load_depth_checkpoint
         from benchmark.inputs.cache import InputCache
 
         net, meta = load_depth_checkpoint(self.run.checkpoint)
@@ -172,6 +194,7 @@ class PredictedDepthCache:
             raise ConfigError(f"{self.run.checkpoint}: the depth checkpoint was trained on another dataset "
                               f"(checksum {str(meta.get('dataset_checksum'))[:12]}, this dataset "
                               f"{self.run.dataset_checksum[:12]}); train one with `{TRAIN_HINT}`")
+        _check_recorded_run(meta, self.run.run_id, self.run.checkpoint)
         model_size = tuple(int(v) for v in meta.get("input_size", self.size))
         source = input_cache if model_size == tuple(self.size) else InputCache(
             self.dataset_dir, model_size, input_cache.root, workers).ensure(checksum=self.run.dataset_checksum)
@@ -192,12 +215,7 @@ class PredictedDepthCache:
                 order = np.argsort(part)
                 rgb = np.empty((len(part), *source.rgb.shape[1:]), dtype=np.uint8)
                 rgb[order] = source.rgb[part[order]]
-                pred = predict_depth_m(net, rgb, batch, device)  # (B, h', w') metres, clipped
-                if model_size != (h, w):
-                    import cv2
-
-                    pred = np.stack([cv2.resize(p, (w, h), interpolation=cv2.INTER_LINEAR) for p in pred])
-                out[i:i + len(part)] = np.clip(np.round(pred * 1000.0), 1, 65535).astype(np.uint16)
+                out[i:i + len(part)] = predicted_mm(net, rgb, (h, w), batch, device)  # (B, H, W) uint16 mm
             out.flush()
             del out  # closed before the folder is renamed
             write_json(tmp / "index.json", {
@@ -220,3 +238,101 @@ def with_predicted_depth(input_cache, depth_run: DepthRun, dataset_dir, root=Non
     view.depth = depth
     view.depth_source = f"predicted:{depth_run.run_id}"
     return view
+
+
+# ------------------------------------------------------------------------------ one image (``predict``)
+
+
+def _check_recorded_run(meta: dict, run_id: str, checkpoint) -> None:
+    """CheckpointError when the depth checkpoint names another run than ``run_id`` (checkpoints written before
+    ``run_id`` was recorded are taken as they are)."""
+    recorded = meta.get("run_id")
+    if recorded is not None and str(recorded) != str(run_id):
+        raise CheckpointError(f"{checkpoint}: a checkpoint of depth run {recorded}, not of depth_model {run_id}")
+
+
+@dataclass
+class DepthModel:
+    """A depth run's network, loaded to predict the depth of one image at a time (``forscene-bench predict``)."""
+
+    run_id: str
+    checkpoint: Path
+    net: object  # benchmark.depth.model.DepthNet, eval mode, CPU
+    input_size: tuple[int, int]  # the network's input (H, W): the input cache size it was trained at
+    dataset_checksum: str | None
+
+    def depth_mm(self, rgb: np.ndarray, size) -> np.ndarray:
+        """(h, w, 3) uint8 source image -> (H, W) uint16 mm at ``size``: the number the predicted-depth cache holds
+        for that image (resized to the network's input as the input cache resizes it, ``cv2.INTER_AREA``,
+        predicted, then :func:`predicted_mm`)."""
+        from benchmark.inputs.cache import resize_rgb
+
+        return predicted_mm(self.net, resize_rgb(rgb, self.input_size)[None], size)[0]
+
+
+def load_depth_model(run_id: str, checkpoint) -> DepthModel:
+    """The depth network of ``run_id`` from its ``depth.ckpt``; CheckpointError naming the file if it is missing,
+    unreadable, or another run's."""
+    from benchmark.depth.train import load_depth_checkpoint
+
+    checkpoint = Path(checkpoint)
+    if not checkpoint.is_file():
+        raise CheckpointError(f"depth_model {run_id}: its depth checkpoint {checkpoint} is missing (the network was "
+                              f"trained on that depth run's predictions and reads them)")
+    net, meta = load_depth_checkpoint(checkpoint)
+    _check_recorded_run(meta, run_id, checkpoint)
+    size = tuple(int(v) for v in meta["input_size"])
+    return DepthModel(str(run_id), checkpoint, net, size, meta.get("dataset_checksum"))
+
+
+def _sqlite_file(uri: str) -> Path | None:
+    return Path(uri[len("sqlite:///"):]) if uri.startswith("sqlite:///") else None
+
+
+def locate_depth_checkpoint(run_id: str, *, runs_dirs=(), tracking_uri: str | None = None) -> Path:
+    """The ``depth.ckpt`` of depth run ``run_id``: ``<runs dir>/<run_id>/checkpoints/depth.ckpt`` in the first of
+    ``runs_dirs`` that has it (where ``depth train`` writes it), else the run's own (its ``forscene.run_dir`` tag,
+    or its MLflow artifact) in the store ``tracking_uri`` when that store exists (a SQLite file that is not there
+    is not created). CheckpointError naming every place looked at otherwise."""
+    from benchmark.depth.train import CHECKPOINT_NAME
+    from benchmark.files.atomic import safe_component
+
+    safe_component(run_id, "depth_model", ConfigError)
+    looked = []
+    for folder in runs_dirs:
+        path = Path(folder) / run_id / "checkpoints" / CHECKPOINT_NAME
+        if path.is_file():
+            return path
+        looked.append(str(path))
+    if tracking_uri:
+        db = _sqlite_file(tracking_uri)
+        if db is not None and not db.is_file():
+            looked.append(f"the tracking store {tracking_uri} (no such file)")
+        else:
+            from mlflow.tracking import MlflowClient
+
+            client = MlflowClient(tracking_uri=tracking_uri)
+            try:
+                run = client.get_run(run_id)
+            except Exception:  # noqa: BLE001 - MLflow's "not found" differs by store
+                looked.append(f"the tracking store {tracking_uri} (no such run)")
+            else:
+                try:
+                    return _checkpoint_of(client, run)
+                except ConfigError as e:
+                    looked.append(f"the tracking store {tracking_uri} ({e})")
+    raise CheckpointError(f"depth_model {run_id}: the depth run's checkpoint ({CHECKPOINT_NAME}) is missing: looked in "
+                          f"{'; '.join(looked) or 'nowhere'}")
+
+
+def network_depth_model(config, *, checkpoint=None, runs_dirs=(), tracking_uri: str | None = None) -> DepthModel:
+    """The depth network a network's run read with ``depth=predicted`` (``config``: its run config, which records
+    the resolved ``depth_model``): ``checkpoint`` if given, else :func:`locate_depth_checkpoint`."""
+    run_id = getattr(config, "depth_model", None)
+    if run_id is None:
+        raise CheckpointError(f"the {config.model} network was trained with depth=predicted but its config names no "
+                              "depth_model (the depth run whose predictions it read)")
+    run_id = str(run_id)
+    if checkpoint is None:
+        checkpoint = locate_depth_checkpoint(run_id, runs_dirs=runs_dirs, tracking_uri=tracking_uri)
+    return load_depth_model(run_id, checkpoint)

@@ -24,7 +24,8 @@ The run records (experiment ``forscene-bench-depth``):
   ``figures/depth_test.png`` (test images: image, true depth, predicted depth).
 
 The checkpoint is ``torch.save`` of plain data and tensors (``torch.load(weights_only=True)`` reads it):
-``format``, ``config`` (the flat config), ``dataset_checksum``, ``input_size`` [H, W], ``state_dict`` (the
+``format``, ``config`` (the flat config), ``dataset_checksum``, ``input_size`` [H, W], ``run_id`` (the MLflow run
+that wrote it; absent from checkpoints written before it was added), ``state_dict`` (the
 :class:`benchmark.depth.model.DepthNet`'s).
 """
 
@@ -215,12 +216,14 @@ def predict_depth_m(net: DepthNet, rgb: np.ndarray, batch_size: int = 64, device
     return out
 
 
-def save_depth_checkpoint(path, net: DepthNet, config: DepthConfig, checksum: str) -> Path:
-    """The weights-only checkpoint (module docstring), written atomically."""
+def save_depth_checkpoint(path, net: DepthNet, config: DepthConfig, checksum: str, run_id: str | None = None) -> Path:
+    """The weights-only checkpoint (module docstring), written atomically; ``run_id``: the depth run's."""
     from benchmark.files.atomic import atomic_path
 
     state = {"format": CHECKPOINT_FORMAT, "config": config.to_dict(), "dataset_checksum": checksum,
              "input_size": list(config.size), "state_dict": {k: v.detach().cpu() for k, v in net.state_dict().items()}}
+    if run_id is not None:
+        state["run_id"] = str(run_id)
     with atomic_path(path) as tmp:
         torch.save(state, tmp)
     return Path(path)
@@ -381,7 +384,7 @@ def train_depth(config: DepthConfig, *, tracking_uri: str | None = None, runs_di
             f"(scale-invariant loss, lambda {config.si_lambda:g}; median training depth {median_m:.2f} m)")
         trainer.fit(recipe, datamodule=dm)
         step = int(trainer.global_step)
-        ckpt = save_depth_checkpoint(run_dir / "checkpoints" / CHECKPOINT_NAME, net, config, checksum)
+        ckpt = save_depth_checkpoint(run_dir / "checkpoints" / CHECKPOINT_NAME, net, config, checksum, run_id)
 
         test = rows["test"]
         model_sums, floor_sums = DepthMetricSums(), DepthMetricSums()
