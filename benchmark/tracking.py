@@ -10,7 +10,8 @@ Every run of ``forscene-bench run`` holds (experiment ``forscene-bench``):
 * params: the resolved :class:`benchmark.train.config.RunConfig`, flattened (``model_kwargs.hidden`` ...);
 * tags: ``dataset.checksum``, ``dataset.format_version``, ``dataset.path``, ``package.version``,
   ``git.commit`` (``None`` outside a git checkout), ``seed``, ``hardware`` (+ ``hardware.*`` details),
-  ``forscene.model``, ``forscene.profile``, ``forscene.run_dir``;
+  ``forscene.model``, ``forscene.profile``, ``forscene.run_dir`` (where its lock file ``run.lock`` says whether
+  a RUNNING run is alive, ``benchmark.liveness``; one found dead is FAILED with ``forscene.ended``);
 * metrics: ``train/loss`` and ``lr`` per epoch, ``val/*`` after each validation, ``test/*`` (every key of
   :func:`benchmark.eval.metrics.evaluate`) and ``baseline/*`` (the most-frequent-sequence baseline) at the end;
 * artifacts: ``config.yaml``, ``checkpoints/best.ckpt``, ``predictions/test_predictions.parquet``,

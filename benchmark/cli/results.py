@@ -147,6 +147,14 @@ def _uri(args) -> str:
     return resolve_tracking_uri(args.tracking_uri, args.runs_dir)
 
 
+def _reap(args) -> None:
+    """RUNNING runs whose process died (their lock file is not held, ``benchmark.liveness``) marked FAILED before
+    the store is read: a sweep then resumes them, the leaderboard does not wait for them."""
+    from benchmark.liveness import reap_dead_runs
+
+    reap_dead_runs(_uri(args), args.runs_dir, found_by=f"forscene-bench {args.command}")
+
+
 def _made(make_runner):
     """``run_one`` as it is; the Ray runner made (Ray started) only once the configs are resolved."""
     from benchmark.sweep import run_one
@@ -164,6 +172,7 @@ def cmd_sweep_grid(args) -> int:
     data = _dataset(args, models[0])
     configs = grid_configs(models, seeds, profile=args.profile, data=data, sets=args.set)
     spec = {"models": models, "seeds": seeds, "profile": args.profile, "sets": list(args.set)}
+    _reap(args)
     return _report(run_sweep("grid", configs, spec, tracking_uri=_uri(args), runs_dir=args.runs_dir,
                              progress=not args.no_progress, runner=_made(make_runner)))
 
@@ -184,6 +193,7 @@ def cmd_sweep_held_out(args) -> int:
     configs, skipped = held_out_configs(args.model, categories, seeds, profile=args.profile, data=data, sets=args.set)
     spec = {"model": args.model, "categories": categories, "seeds": seeds, "profile": args.profile,
             "sets": list(args.set)}
+    _reap(args)
     return _report(run_sweep("held-out", configs, spec, tracking_uri=_uri(args), runs_dir=args.runs_dir,
                              progress=not args.no_progress, skipped_categories=skipped, runner=_made(make_runner)))
 
@@ -199,6 +209,7 @@ def cmd_leaderboard(args) -> int:
         from benchmark.data.format import load_manifest
 
         checksum = load_manifest(args.data)["checksum"]
+    _reap(args)
     groups, written, run_id = make_leaderboard(_uri(args), args.out, reference_path=args.reference,
                                                log=not args.no_log, checksum=checksum)
     for g in groups:

@@ -5,9 +5,15 @@ the sha256 its ``metadata.json`` records, and the push table. :func:`verify_data
 again and compares: a file edited, truncated or deleted after the build raises :class:`DatasetError` naming
 it. Files the build did not list (a training input cache, for example) are not looked at.
 
-Fast path: after a successful check the size, modification time and sha256 of every file are kept in
-``<dataset>/.verified.json``; the next check (``full=False``) re-hashes only files whose size or time
-changed. ``full=True`` re-hashes everything. Datasets built before the manifest recorded ``scene_ids`` and
+Fast path: after a successful check the stamp of every file (size, modification and status-change times in
+ns, inode) and its sha256 are kept in ``<dataset>/.verified.json``, with the manifest checksum they belong to
+and the time the check began. The next check (``full=False``) re-hashes only the files whose stamp changed, and
+those whose stamp was within ``RACY_NS`` of that check's start: a write in the same clock tick as the check
+could have left the stamp as it was (git's "racily clean" files). The status-change time cannot be set back
+with ``touch`` or ``os.utime``, so an edit that restores a file's size and modification time is still seen;
+a copied dataset (new inodes) is hashed again once. The cache is trusted as it is: whoever can rewrite it can
+make the fast path accept an edit; ``full=True`` re-hashes everything. A cache of another build (checksum) or
+of an older version of this module is ignored. Datasets built before the manifest recorded ``scene_ids`` and
 ``table_sha256`` are verified too (their shards in sorted order; a changed table is then named with the
 shards' records as the alternative).
 """
@@ -16,6 +22,7 @@ from __future__ import annotations
 
 import json
 import os
+import time
 from pathlib import Path
 
 from benchmark.data.format import dataset_checksum, load_manifest, read_shard_metadata, sha256_file
@@ -26,15 +33,27 @@ CACHE_NAME = ".verified.json"
 REBUILD = "rebuild it with `forscene-bench data build` (same --seed and --scenes), or pass --no-verify to skip"
 
 
-class _Hashes:
-    """sha256 of dataset files, reusing the cached value where size and mtime are unchanged."""
+RACY_NS = 2_000_000_000  # a stamp this close to the check that took it is not trusted (FAT's 2 s clock tick)
 
-    def __init__(self, root: Path, use_cache: bool):
-        self.root = root
+
+def _stamp(st: os.stat_result) -> list[int]:
+    return [st.st_size, st.st_mtime_ns, st.st_ctime_ns, st.st_ino]
+
+
+class _Hashes:
+    """sha256 of dataset files, reusing the cached value where the file's stamp is unchanged (and not racy)."""
+
+    def __init__(self, root: Path, checksum: str, use_cache: bool):
+        self.root, self.checksum = root, checksum
+        self.started_ns = time.time_ns()
         self.old: dict = {}
+        self.trusted_before = 0  # stamps with both times before this (ns) are trusted
         if use_cache:
             try:
-                self.old = json.loads((root / CACHE_NAME).read_text()).get("files", {})
+                cache = json.loads((root / CACHE_NAME).read_text())
+                if cache.get("checksum") == checksum and isinstance(cache.get("started_ns"), int):
+                    self.old = cache.get("files", {})
+                    self.trusted_before = cache["started_ns"] - RACY_NS
             except (OSError, ValueError, AttributeError):
                 self.old = {}
         self.new: dict = {}
@@ -45,15 +64,19 @@ class _Hashes:
             st = path.stat()
         except FileNotFoundError:
             raise DatasetError(f"{path}: missing (deleted after the build); {REBUILD}") from None
-        key = [st.st_size, st.st_mtime_ns]
+        key = _stamp(st)
         cached = self.old.get(rel)
-        digest = cached[2] if isinstance(cached, list) and len(cached) == 3 and cached[:2] == key else sha256_file(path)
+        fresh = isinstance(cached, list) and len(cached) == len(key) + 1 and cached[:-1] == key \
+            and max(st.st_mtime_ns, st.st_ctime_ns) < self.trusted_before
+        digest = cached[-1] if fresh else sha256_file(path)
         self.new[rel] = [*key, digest]
         return digest
 
-    def save(self, checksum: str) -> None:
+    def save(self) -> None:
         try:
-            write_json(self.root / CACHE_NAME, {"checksum": checksum, "files": self.new}, indent=None)
+            write_json(self.root / CACHE_NAME, {"checksum": self.checksum, "started_ns": self.started_ns,
+                                                "stamp": ["size", "mtime_ns", "ctime_ns", "inode", "sha256"],
+                                                "files": self.new}, indent=None)
         except OSError:  # a read-only dataset: verifying still works, only slower next time
             pass
 
@@ -61,11 +84,12 @@ class _Hashes:
 def verify_dataset(path: str | os.PathLike, full: bool = False) -> dict:
     """Recompute ``path``'s checksum from its files and return its manifest; DatasetError naming the changed file.
 
-    ``full=False`` trusts the cached hash of a file whose size and modification time are unchanged since the
-    last check (see the module docstring); ``full=True`` hashes every file."""
+    ``full=False`` trusts the cached hash of a file whose stamp (size, times, inode) is unchanged since the last
+    check and was not taken in the same moment as a write (see the module docstring); ``full=True`` hashes every
+    file."""
     root = Path(path)
     manifest = load_manifest(root)
-    hashes = _Hashes(root, use_cache=not full)
+    hashes = _Hashes(root, str(manifest.get("checksum")), use_cache=not full)
     scenes_dir = root / "scenes"
     ids = manifest.get("scene_ids")
     if ids is None:  # an older manifest: the builder gathered the shards in scene-id order
@@ -95,5 +119,5 @@ def verify_dataset(path: str | os.PathLike, full: bool = False) -> dict:
             "pushes.parquet or a shard's metadata.json"
         raise DatasetError(f"{root / 'manifest.json'}: field 'checksum' does not match the files ({suspects} was "
                            f"edited after the build); {REBUILD}")
-    hashes.save(manifest["checksum"])
+    hashes.save()
     return manifest

@@ -10,9 +10,13 @@ predicts the test split; the rest is the same. A rule may have hooks: ``prepare`
 kwargs before the run exists: the nearest neighbour's ``features_from``), ``save(folder)`` (files kept in the
 run's ``model/``) and ``alternatives(test)`` (other predictions, logged as ``test_<name>/*``).
 
+While it works on a run the process holds the run folder's lock file ``run.lock`` (``benchmark.liveness``:
+an ``fcntl.flock`` the operating system drops when the process dies, even on SIGKILL).
+
 A killed run (its MLflow status stays RUNNING, or FAILED / KILLED after an exception or Ctrl-C) is continued
-by the same command with ``--resume``: the newest unfinished run of the same model, profile, seed and
-dataset is reopened, its saved config is used (the command line's is ignored), and Lightning restores the
+by the same command with ``--resume``: the newest unfinished run of the same model, profile, seed, dataset and
+``held_out`` is reopened (a run whose lock a live process holds is refused, exit 2; one whose process died is
+reopened), its saved config is used (the command line's is ignored), and Lightning restores the
 optimiser, scheduler and loop state from ``last.ckpt``, the data module its training position (epoch and
 batches done, so a mid-epoch kill continues with the same batches and mirror flips) and the recipe the global
 random states: it ends with the same weights, metrics and predictions as an uninterrupted run.
@@ -123,40 +127,74 @@ def _check_checkpoint_archive(path: Path) -> None:
                               "without --resume")
 
 
-def _open_run(tracker, config: RunConfig, manifest: dict, runs_dir: Path, resume) -> tuple[str, RunConfig, Path | None]:
-    """(run id, config to use, checkpoint to resume from or None)."""
-    key = {k: str(v) for k, v in _run_tags(config, manifest).items()}
-    if resume:
-        if resume == "latest":
-            candidates = [r for r in tracker.find_resumable(key)  # newest first, with a checkpoint to go on from
-                          if (Path(r.data.tags.get("forscene.run_dir", runs_dir / r.info.run_id))
-                              / "checkpoints" / "last.ckpt").is_file()]
-            if not candidates:
-                raise CheckpointError(
-                    f"--resume: no unfinished run with a checkpoint of model {config.model!r}, profile "
-                    f"{config.profile!r}, seed {config.seed} on dataset {manifest['checksum'][:12]} in {tracker.uri}")
-            run = candidates[0]
-        else:
-            try:
-                run = tracker.get_run(resume)
-            except Exception as e:
-                raise CheckpointError(f"--resume {resume}: no such run in {tracker.uri} ({e})") from None
-        run_dir = Path(run.data.tags.get("forscene.run_dir", runs_dir / run.info.run_id))
-        ckpt = run_dir / "checkpoints" / "last.ckpt"
-        saved = run_dir / "config.yaml"
-        if not ckpt.is_file() or not saved.is_file():
-            raise CheckpointError(f"--resume: run {run.info.run_id} has no {ckpt.name} / config.yaml in {run_dir} "
-                                  "(killed before its first checkpoint? start it again without --resume)")
-        _check_checkpoint_archive(ckpt)
-        import yaml
+def _resume_candidates(tracker, config: RunConfig, key: dict, runs_dir: Path) -> list:
+    """Unfinished runs of the same model, profile, seed, dataset and ``held_out`` with a ``last.ckpt``, newest
+    first (a run made before ``held_out`` was logged counts as every category seen)."""
+    from benchmark.liveness import run_folder
 
-        resumed = RunConfig.from_dict(yaml.safe_load(saved.read_text()), str(saved))
-        if resumed.to_dict() != {**config.to_dict(), "data": resumed.data}:
-            log(f"--resume: using the run's saved config {saved} (command-line settings ignored)")
-        tracker.reopen(run.info.run_id)
-        return run.info.run_id, resumed, ckpt
-    run_id = tracker.start(run_name=f"{config.model}-{config.profile}-s{config.seed}", tags=key)
-    return run_id, config, None
+    held_out = str(config.held_out)
+    return [r for r in tracker.find_resumable(key)
+            if r.data.params.get("held_out", "None") == held_out
+            and (run_folder(r, runs_dir) / "checkpoints" / "last.ckpt").is_file()]
+
+
+def _open_run(tracker, config: RunConfig, manifest: dict, runs_dir: Path, resume):
+    """(run id, config to use, checkpoint to resume from or None, run folder, the run's held lock).
+
+    The lock (``benchmark.liveness``) is taken before a resumed run is reopened: a run whose lock a live process
+    holds is refused (RunInUseError, exit 2)."""
+    from benchmark import liveness
+
+    key = {k: str(v) for k, v in _run_tags(config, manifest).items()}
+    if not resume:
+        run_id = tracker.start(run_name=f"{config.model}-{config.profile}-s{config.seed}", tags=key)
+        run_dir = runs_dir / run_id
+        tracker.set_tags({"forscene.run_dir": str(run_dir.resolve())})  # where its lock is, from the start
+        try:
+            lock = liveness.acquire(run_dir, run_id)
+        except BaseException:
+            tracker.end("FAILED")
+            raise
+        return run_id, config, None, run_dir, lock
+    if resume == "latest":
+        candidates = _resume_candidates(tracker, config, key, runs_dir)
+        if not candidates:
+            raise CheckpointError(
+                f"--resume: no unfinished run with a checkpoint of model {config.model!r}, profile "
+                f"{config.profile!r}, seed {config.seed}, held_out {config.held_out} on dataset "
+                f"{manifest['checksum'][:12]} in {tracker.uri}")
+        run = candidates[0]
+    else:
+        try:
+            run = tracker.get_run(resume)
+        except Exception as e:
+            raise CheckpointError(f"--resume {resume}: no such run in {tracker.uri} ({e})") from None
+    run_id = run.info.run_id
+    run_dir = liveness.run_folder(run, runs_dir)
+    holder = liveness.held_by_live_process(run_dir)
+    if holder is not None:  # before anything is read or reopened
+        raise liveness.in_use(run_id, liveness.lock_path(run_dir), holder, "--resume: ")
+    ckpt = run_dir / "checkpoints" / "last.ckpt"
+    saved = run_dir / "config.yaml"
+    if not ckpt.is_file() or not saved.is_file():
+        raise CheckpointError(f"--resume: run {run_id} has no {ckpt.name} / config.yaml in {run_dir} "
+                              "(killed before its first checkpoint? start it again without --resume)")
+    _check_checkpoint_archive(ckpt)
+    import yaml
+
+    resumed = RunConfig.from_dict(yaml.safe_load(saved.read_text()), str(saved))
+    if resumed.to_dict() != {**config.to_dict(), "data": resumed.data}:
+        log(f"--resume: using the run's saved config {saved} (command-line settings ignored)")
+    lock = liveness.acquire(run_dir, run_id, prefix="--resume: ")  # RunInUseError: taken since we looked
+    try:
+        tracker.reopen(run_id)
+        for tag in (liveness.ENDED_TAG, liveness.ENDED_DETAIL_TAG):  # "process died": untrue once it runs again
+            if tag in run.data.tags:
+                tracker.client.delete_tag(run_id, tag)
+    except BaseException:
+        lock.release()
+        raise
+    return run_id, resumed, ckpt, run_dir, lock
 
 
 def _provenance_tags(config: RunConfig, manifest: dict, data: Path, run_dir: Path) -> dict:
@@ -206,9 +244,8 @@ def run_experiment(config: RunConfig, *, tracking_uri: str | None = None, runs_d
         depth_run = _depth_run(config, tracker, manifest)
         if depth_run is not None:
             config.depth_model = depth_run.run_id  # recorded in the params: the run it read
-    run_id, config, resume_ckpt = _open_run(tracker, config, manifest, runs_dir, resume)
+    run_id, config, resume_ckpt, run_dir, lock = _open_run(tracker, config, manifest, runs_dir, resume)
     config.data = str(data)
-    run_dir = runs_dir / run_id
     log(f"MLflow run {run_id} ({uri}); run folder {run_dir}")
     status = "FAILED"
     try:
@@ -226,7 +263,10 @@ def run_experiment(config: RunConfig, *, tracking_uri: str | None = None, runs_d
         status = "KILLED"
         raise
     finally:
-        tracker.end(status)
+        try:
+            tracker.end(status)
+        finally:
+            lock.release()  # after the status: a run seen unlocked has ended or died (benchmark.liveness)
 
 
 def _depth_run(config: RunConfig, tracker, manifest: dict):

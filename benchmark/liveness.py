@@ -1,0 +1,311 @@
+"""Is a RUNNING MLflow run really running? A lock file in its run folder says so.
+
+MLflow's status is written by the process itself, so a process that dies without a word (SIGKILL, the
+out-of-memory killer, a power cut) leaves its run RUNNING forever. While ``forscene-bench run`` works on a
+run, it holds ``runs/<run_id>/run.lock`` locked with ``fcntl.flock(LOCK_EX | LOCK_NB)``; the file holds, as
+JSON, the pid, host, start time and command of the process. The operating system drops the lock when the
+process ends, however it ends (an exception, a signal, SIGKILL), so:
+
+* lock file held: a live process works on the run. ``run --resume`` refuses it (:class:`RunInUseError`, exit 2);
+* lock file present and not held: the process died. ``--resume`` reopens the run; the commands that read runs
+  (``sweep``, ``leaderboard``) mark a RUNNING one FAILED with the tag ``forscene.ended = process died``
+  (:func:`reap_dead_runs`);
+* no lock file: a run made before this module, or by another command (``depth train``, ``submit``): left alone.
+
+The file is written atomically and the lock handed over without a gap: a new file is written, flushed and
+locked under a temporary name, then linked (a first lock) or renamed (a resume, while the old inode is held)
+into place; a process that locked the old inode sees that the name now points elsewhere and tries again.
+Whoever only looks (:func:`probe`) holds the lock for a moment; an acquirer (and :func:`held_by_live_process`)
+that finds it held while the process it records is not alive on this host looks again for ``WAIT_S`` seconds
+before calling it held.
+
+Limits: flock is as good as the file system's: local disks and NFSv4 (Linux emulates flock with POSIX locks)
+carry it, a network mount with locking off does not. A child forked by the run (a DataLoader worker) shares the
+locked file until it exits. POSIX only (``fcntl``); elsewhere no lock is taken and nothing is reaped.
+
+Imports nothing heavy (MLflow only inside :func:`reap_dead_runs`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import socket
+import sys
+import time
+import uuid
+from collections.abc import Iterator
+from datetime import datetime, timezone
+from pathlib import Path
+
+from benchmark.errors import ForSceneError
+
+LOCK_NAME = "run.lock"  # in the run folder
+ENDED_TAG = "forscene.ended"  # why a run that did not end itself was ended ("process died")
+ENDED_DETAIL_TAG = "forscene.ended_detail"  # which process, which lock, found by whom and when
+DIED = "process died"
+WAIT_S = 2.0  # how long an acquirer waits out someone who is only looking (probe) before refusing
+SUPPORTED = os.name == "posix"
+
+
+class RunInUseError(ForSceneError):
+    """The run is still running in another process (its lock file is held): exit code 2."""
+
+
+def lock_path(run_dir: str | os.PathLike) -> Path:
+    return Path(run_dir) / LOCK_NAME
+
+
+def read_info(path: str | os.PathLike) -> dict:
+    """What a lock file records ({} when it is missing or unreadable)."""
+    try:
+        info = json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return {}
+    return info if isinstance(info, dict) else {}
+
+
+def _alive_here(info: dict) -> bool:
+    """The recorded process runs on this host (signal 0 reaches it, or it belongs to another user)."""
+    pid = info.get("pid")
+    if info.get("host") != socket.gethostname() or not isinstance(pid, int) or pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _same_file(fd: int, path: Path) -> bool:
+    """``fd`` is still the file ``path`` names (not replaced or removed since it was opened)."""
+    try:
+        st = path.stat()
+    except FileNotFoundError:
+        return False
+    own = os.fstat(fd)
+    return (own.st_dev, own.st_ino) == (st.st_dev, st.st_ino)
+
+
+def _open_existing(path: Path) -> int | None:
+    """A read-write descriptor of ``path`` (read-only where writing is not allowed), or None if it is missing."""
+    for flags in (os.O_RDWR, os.O_RDONLY):
+        try:
+            return os.open(path, flags | os.O_CLOEXEC)
+        except FileNotFoundError:
+            return None
+        except PermissionError:
+            continue
+    return None
+
+
+def _try_flock(fd: int) -> bool:
+    import fcntl
+
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return False
+    return True
+
+
+def describe(info: dict) -> str:
+    """``pid 123 on host, started 2024-...`` (what the lock file records)."""
+    if not info:
+        return "pid unknown (the lock file is unreadable)"
+    return f"pid {info.get('pid', '?')} on {info.get('host', '?')}, started {info.get('started', '?')}"
+
+
+def in_use(run_id: str, path: Path, info: dict, prefix: str = "") -> RunInUseError:
+    """The refusal of a run whose lock ``path`` is held, naming the run and the pid its lock file records."""
+    alive = "" if _alive_here(info) or info.get("host") != socket.gethostname() else \
+        " (that pid no longer runs here, yet another process holds the lock)"
+    return RunInUseError(f"{prefix}run {run_id} is still running in another process ({describe(info)}{alive}; "
+                         f"its lock {path} is held): let it finish or stop it, then resume")
+
+
+class RunLock:
+    """The held lock of one run folder; :meth:`release` (or the process's end) lets it go."""
+
+    def __init__(self, fd: int | None, path: Path, info: dict):
+        self.fd, self.path, self.info = fd, path, info
+
+    def release(self) -> None:
+        if self.fd is None:
+            return
+        import fcntl
+
+        with contextlib.suppress(OSError):
+            fcntl.flock(self.fd, fcntl.LOCK_UN)
+        with contextlib.suppress(OSError):
+            os.close(self.fd)
+        self.fd = None
+
+    def __enter__(self) -> RunLock:  # noqa: PYI034 (Python 3.10 has no typing.Self)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
+
+def _locked_temporary(run_dir: Path, info: dict) -> tuple[int, Path]:
+    """A new file beside the lock holding ``info``, flushed and locked by us: (descriptor, its temporary name)."""
+    tmp = run_dir / f".{LOCK_NAME}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}"  # files.atomic's temporary names
+    fd = os.open(tmp, os.O_RDWR | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, 0o644)
+    try:
+        os.write(fd, (json.dumps(info, indent=1) + "\n").encode())
+        os.fsync(fd)
+        if not _try_flock(fd):  # nobody else knows this name
+            raise OSError(f"{tmp}: cannot lock a new file")
+    except BaseException:
+        os.close(fd)
+        tmp.unlink(missing_ok=True)
+        raise
+    return fd, tmp
+
+
+def acquire(run_dir: str | os.PathLike, run_id: str, wait_s: float = WAIT_S, prefix: str = "") -> RunLock:
+    """Hold ``run_dir/run.lock`` for this process (the folder is created); :class:`RunInUseError` (its message
+    starting with ``prefix``) naming the run and the holder's pid if a live process holds it. Returns the
+    :class:`RunLock` (keep it: its :meth:`~RunLock.release`, or the process's end, lets the lock go)."""
+    run_dir = Path(run_dir)
+    path = lock_path(run_dir)
+    info = {"pid": os.getpid(), "host": socket.gethostname(), "run_id": run_id,
+            "started": datetime.now(timezone.utc).isoformat(timespec="seconds"), "started_unix": time.time(),
+            "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]) if sys.argv else ""}
+    if not SUPPORTED:
+        return RunLock(None, path, info)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    deadline = time.monotonic() + wait_s
+    while True:
+        old = _open_existing(path)
+        if old is not None:
+            if not _try_flock(old):
+                holder = read_info(path)
+                os.close(old)
+                if _alive_here(holder) or time.monotonic() > deadline:
+                    raise in_use(run_id, path, holder, prefix)
+                time.sleep(0.05)  # someone who only looks (probe), or a holder that has just died
+                continue
+            if not _same_file(old, path):  # replaced or removed while we opened it: look again
+                os.close(old)
+                continue
+        fd, tmp = _locked_temporary(run_dir, info)
+        try:
+            if old is None:
+                try:
+                    os.link(tmp, path)  # only if no one created the lock meanwhile
+                except FileExistsError:
+                    os.close(fd)
+                    continue
+                except OSError:  # a file system without hard links: a rename (a narrow race instead of none)
+                    if path.exists():
+                        os.close(fd)
+                        continue
+                    os.replace(tmp, path)
+            else:
+                os.replace(tmp, path)  # we hold the old inode: nobody can hold the name between the two
+        except OSError:
+            os.close(fd)
+            raise
+        finally:
+            tmp.unlink(missing_ok=True)
+            if old is not None:
+                os.close(old)  # releases the old inode; a waiter on it finds the name moved and retries
+        return RunLock(fd, path, info)
+
+
+@contextlib.contextmanager
+def probe(run_dir: str | os.PathLike) -> Iterator[tuple[str, dict]]:
+    """("absent" | "held" | "free", the lock file's record) of a run folder. While the block runs on "free", the
+    lock is held by this process, so nobody resumes the run in the meantime (mark it, then let go)."""
+    path = lock_path(run_dir)
+    fd = _open_existing(path) if SUPPORTED else None
+    if fd is None:
+        yield "absent", {}
+        return
+    try:
+        for _ in range(10):  # another prober or a hand-over: look again
+            if _try_flock(fd):
+                if _same_file(fd, path):
+                    break
+                os.close(fd)
+                fd = _open_existing(path)
+                if fd is None:
+                    yield "absent", {}
+                    return
+                continue
+            yield "held", read_info(path)
+            return
+        else:
+            yield "held", read_info(path)
+            return
+        yield "free", read_info(path)
+    finally:
+        if fd is not None:
+            os.close(fd)
+
+
+def held_by_live_process(run_dir: str | os.PathLike, wait_s: float = WAIT_S) -> dict | None:
+    """The lock record of ``run_dir`` if a live process holds it, else None. A lock held while the process it
+    records does not run here (someone probing it for a moment) is looked at again for up to ``wait_s``."""
+    deadline = time.monotonic() + wait_s
+    while True:
+        with probe(run_dir) as (state, info):
+            if state != "held":
+                return None
+        if _alive_here(info) or time.monotonic() > deadline:
+            return info
+        time.sleep(0.05)
+
+
+def run_folder(run, runs_dir: str | os.PathLike) -> Path:
+    """The folder of an MLflow run: its ``forscene.run_dir`` tag, else ``runs_dir/<run_id>``."""
+    return Path(run.data.tags.get("forscene.run_dir") or Path(runs_dir) / run.info.run_id)
+
+
+def reap_dead_runs(uri: str, runs_dir: str | os.PathLike = "runs", experiment: str = "forscene-bench",
+                   found_by: str = "forscene-bench") -> list[str]:
+    """Mark FAILED every RUNNING run of ``experiment`` whose lock file exists and is not held (its process died),
+    with the tags ``forscene.ended = process died`` and ``forscene.ended_detail``; returns their ids. Runs without
+    a lock file are left as they are. A SQLite store that does not exist yet is not created."""
+    if not SUPPORTED:
+        return []
+    if uri.startswith("sqlite:///") and not Path(uri[len("sqlite:///"):]).is_file():
+        return []
+    from mlflow.tracking import MlflowClient
+
+    from benchmark.tracking import store_lock
+
+    with store_lock(uri):
+        client = MlflowClient(tracking_uri=uri)
+        exp = client.get_experiment_by_name(experiment)
+    if exp is None:
+        return []
+    running, token = [], None
+    while True:
+        page = client.search_runs([exp.experiment_id], filter_string="attributes.status = 'RUNNING'",
+                                  max_results=1000, page_token=token)
+        running += list(page)
+        token = page.token
+        if not token:
+            break
+    reaped = []
+    for run in running:
+        run_dir = run_folder(run, runs_dir)
+        with probe(run_dir) as (state, info):
+            if state != "free" or client.get_run(run.info.run_id).info.status != "RUNNING":
+                continue  # alive, an older run without a lock, or it changed while we looked
+            now = datetime.now(timezone.utc).isoformat(timespec="seconds")
+            client.set_tag(run.info.run_id, ENDED_TAG, DIED)
+            client.set_tag(run.info.run_id, ENDED_DETAIL_TAG,
+                           f"{describe(info)}; lock {lock_path(run_dir)} not held; found by {found_by} at {now}")
+            client.set_terminated(run.info.run_id, status="FAILED")
+        print(f"[forscene-bench] run {run.info.run_id} was RUNNING but its process died ({describe(info)}): "
+              "marked FAILED (resume it with `forscene-bench run --resume " + run.info.run_id + "`)",
+              file=sys.stderr, flush=True)
+        reaped.append(run.info.run_id)
+    return reaped
