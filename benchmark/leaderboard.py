@@ -8,7 +8,8 @@ sweep parents are not runs of a method. Then:
   never averaged or compared. Groups of a superseded format version go to a "deprecated" section (OGB).
 * **Methods.** One row per method: a network is (model, profile, every param that changes what is trained:
   not the seed, the dataset path, threads, workers, evaluation batch or checkpoint period); a rule is
-  (model, its ``model_kwargs``, ``train_splits``) whatever the profile; a submission is its name. The label
+  (model, its ``model_kwargs`` but the feature run a nearest neighbour read, which is per seed, ``train_splits``)
+  whatever the profile; a submission is its name. The label
   names what differs from the profile's defaults (``resnet_depth · quick · max_steps=1500``,
   ``physics_oracle · noise=0``). Per (method, seed) the newest run counts.
 * **Numbers.** Test %, mean ± std (``ddof=1``) over the runs (seeds), and their count, of ``exact``,
@@ -52,6 +53,9 @@ REFERENCE = "reference.yaml"  # the paper's numbers: package data of benchmark (
 # params that do not make a network a different method (execution, bookkeeping, the held-out category)
 NOT_METHOD = {"seed", "data", "verify", "threads", "num_workers", "default_scenes", "checkpoint_every_n_steps",
               "eval_batch_size", "held_out", "profile", "model", "accelerator"}
+# a nearest neighbour's feature network is trained per seed (the run pairs its seed with the same seed's CNN-RNN),
+# so which feature run / checkpoint it read is part of the seed, not of the method
+PER_SEED_INPUTS = {"model_kwargs.features_from", "model_kwargs.features_run", "model_kwargs.features_depth_from"}
 HELD_OUT_METRICS = ("full_exact", "full_exact_moving", "held_out_exact", "seen_exact", "drop")
 
 
@@ -128,7 +132,7 @@ def method_of(model: str, profile: str, params: dict, kind: str) -> tuple[tuple,
     params = run_params(params)
     if kind in ("floor", "ceiling", "baseline"):  # a rule
         sig = {k: v for k, v in params.items()
-               if (k.startswith("model_kwargs.") or k == "train_splits")}
+               if (k.startswith("model_kwargs.") or k == "train_splits") and k not in PER_SEED_INPUTS}
         defaults = {"train_splits": str(["train"])}
         key: tuple = ("rule", model)
         head = model

@@ -258,3 +258,19 @@ def test_committed_leaderboard_agrees_with_the_expected_numbers():
         rows = rows[rows["dataset_checksum"].str.startswith(e["dataset"])]
         assert len(rows) == 1, (e["method"], e["held_out"])
         assert abs(rows.iloc[0][f"{e['metric']}_mean"] - e["expected"]) <= e["tolerance"], dict(e)
+
+
+def test_nearest_neighbour_seeds_are_one_method_whatever_feature_run_they_read():
+    """Each seed's nearest neighbour reads its own seed's CNN-RNN, so the feature run is not part of the method;
+    another model_kwargs value still is."""
+    from benchmark.leaderboard import method_of
+
+    def key(**kwargs):
+        params = {"model": "nearest_neighbour_resnet", "seed": "0", "train_splits": "['train']",
+                  **{f"model_kwargs.{k}": v for k, v in kwargs.items()}}
+        return method_of("nearest_neighbour_resnet", "quick", params, "baseline")
+
+    seed0 = key(features_from="runs/aaa/checkpoints/best.ckpt", features_run="aaa")
+    seed1 = key(features_from="runs/bbb/checkpoints/best.ckpt", features_run="bbb")
+    assert seed0 == seed1 and seed0[1] == "nearest_neighbour_resnet"
+    assert key(features_run="aaa", k="3")[0] != seed0[0]
