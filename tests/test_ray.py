@@ -2,7 +2,9 @@
 (and that resumes like it), a two-run sweep of rule models with its resume rule, a failed task reported by
 name, and ``--engine ray`` without Ray installed (exit 2, how to install it).
 
-Ray is in the ``test`` extra: it is imported, never skipped."""
+Ray is in the ``test`` extra, so ``make test`` and CI run all of these. Without it (a user's install without the
+extra) the tests that need a Ray instance skip (``pytest.importorskip`` in ``local_ray``), and the test of
+``--engine ray`` without Ray still runs: it hides the module either way."""
 
 from __future__ import annotations
 
@@ -12,13 +14,12 @@ import json
 import sys
 
 import pytest
-import ray
-
 from conftest import TINY_SCENES, TINY_SEED
 
 
 @pytest.fixture(scope="module")
 def local_ray():
+    ray = pytest.importorskip("ray", reason="the Ray extra is not installed: pip install -e '.[ray]'")
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         yield

@@ -68,6 +68,8 @@ class RunConfig:
     precision: str = "32-true"  # Lightning precision ("bf16-mixed", "16-mixed" on a GPU)
     channels_last: bool = False  # NHWC memory format (faster convolutions on recent GPUs)
     accelerator: str = "auto"  # Lightning accelerator ("cpu", "gpu", "auto")
+    devices: int = 1  # processes, one per device (GPUs, or CPU processes); > 1 needs strategy=ddp (train.ddp)
+    strategy: str = "auto"  # "auto" (one device) | "ddp" | "ddp_find_unused_parameters_true" (train.ddp.STRATEGIES)
     threads: int | None = None  # torch intra-op threads; None: torch's default (one per core)
     verify: bool = True  # verify the dataset's files against its checksum before use (--no-verify: skip)
 
@@ -305,6 +307,33 @@ def _check_rule_kwargs(entry, kwargs: dict) -> None:
 PRECISIONS = ("transformer-engine", "transformer-engine-float16", "16-true", "16-mixed", "bf16-true", "bf16-mixed",
               "32-true", "64-true", "64", "32", "16", "bf16")
 ACCELERATORS = ("auto", "cpu", "gpu", "cuda", "mps")
+STRATEGIES = ("auto", "ddp", "ddp_find_unused_parameters_true")  # auto: one device; the others: benchmark.train.ddp
+
+
+def _check_devices(config: RunConfig) -> None:
+    """ConfigError naming ``devices`` or ``strategy``: a positive count, a strategy we run, DDP for several
+    devices, and no more GPUs than the machine has."""
+    if config.devices < 1:
+        raise ConfigError(f"devices must be >= 1 (processes, one per device), got {config.devices}")
+    if config.strategy not in STRATEGIES:
+        why = ""
+        if str(config.strategy).startswith(("ddp_spawn", "ddp_fork", "ddp_notebook")):
+            why = (" (spawned or forked DDP is not supported: `run` starts its own worker processes, "
+                   "benchmark.train.ddp)")
+        raise ConfigError(f"strategy must be one of {', '.join(STRATEGIES)}; got {config.strategy!r}{why}")
+    if config.devices > 1 and config.strategy == "auto":
+        raise ConfigError(f"devices={config.devices} needs a DDP strategy: set strategy=ddp (one process per device; "
+                          "gloo on the CPU, NCCL on GPUs)")
+    if config.devices > 1 and config.accelerator == "mps":
+        raise ConfigError(f"devices={config.devices}: accelerator=mps has one device")
+    if config.devices > 1 and config.accelerator in ("auto", "gpu", "cuda"):
+        import torch
+
+        if config.accelerator != "auto" or torch.cuda.is_available():
+            count = torch.cuda.device_count()
+            if config.devices > count:
+                raise ConfigError(f"devices={config.devices}: this machine has {count} GPU(s) "
+                                  "(use fewer devices, or accelerator=cpu for CPU processes)")
 
 
 def check_config(config: RunConfig) -> None:
@@ -320,6 +349,7 @@ def check_config(config: RunConfig) -> None:
         if not available:
             raise ConfigError(f"accelerator={config.accelerator!r}: no such device on this machine "
                               "(use accelerator=auto or cpu)")
+    _check_devices(config)
     if config.num_workers < 0:
         raise ConfigError(f"num_workers must be >= 0 (0: load in the training process), got {config.num_workers}")
     if not 0.0 <= config.momentum < 1.0:

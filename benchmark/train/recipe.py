@@ -77,8 +77,8 @@ class SequenceRecipe(pl.LightningModule):
 
     Validation and test metrics are computed on the predictions of *all* processes (``self.all_gather``, then
     one row each: the data module pads the evaluation shards with repeats), so they are the same on one GPU
-    or several. ``predict_step`` returns ``{"row", "pred"}`` per batch (``trainer.predict`` gives the test
-    predictions). Every checkpoint also holds the global random states (python, numpy, torch, CUDA), restored
+    or several. ``predict_step`` returns ``{"row", "pred"}`` per batch (``trainer.predict`` gives this process's
+    test predictions; :func:`gather_predictions` those of all processes, each row once). Every checkpoint also holds the global random states (python, numpy, torch, CUDA), restored
     on load, so a resumed run draws the same dropout masks as the uninterrupted one.
     """
 
@@ -187,6 +187,31 @@ def unique_first(rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return values, first.scatter_reduce(0, inverse, positions, reduce="amin")
 
 
+def merge_shards(rows: torch.Tensor, preds: torch.Tensor, n: int) -> torch.Tensor:
+    """(n, ...) predictions in row order from the ``rows`` (M,) and ``preds`` (M, ...) of every process, each row
+    once (the evaluation shards are padded with repeats, ``inputs.datamodule.EpochBatches``: the first is kept).
+    ValueError unless the rows are exactly 0 .. n - 1."""
+    values, first = unique_first(rows)
+    if len(values) != n or not torch.equal(values.cpu(), torch.arange(n)):
+        missing = sorted(set(range(n)) - set(values.cpu().tolist()))
+        raise ValueError(f"gathered predictions cover {len(values)} distinct rows of {n} "
+                         f"(missing {missing[:5]}, rows {values.min().item() if len(values) else None}.."
+                         f"{values.max().item() if len(values) else None})")
+    return preds[first]
+
+
+def gather_predictions(trainer, batches: list[dict], n: int) -> torch.Tensor:
+    """``trainer.predict``'s batches (``{"row", "pred"}``, this process's rows) -> (n, 6) int64 on the CPU: the
+    predictions of every process (``strategy.all_gather``; the shards have equal lengths), each row once, in
+    split-row order. One process: its own batches in row order."""
+    rows = torch.cat([b["row"] for b in batches])  # (M,)
+    preds = torch.cat([b["pred"] for b in batches])  # (M, 6)
+    if trainer.world_size > 1:  # (world, M, ...) -> (world * M, ...); NCCL gathers on the device
+        device = trainer.strategy.root_device
+        rows, preds = (trainer.strategy.all_gather(t.to(device)).flatten(0, 1).cpu() for t in (rows, preds))
+    return merge_shards(rows, preds, n)
+
+
 def rng_states() -> dict:
     """The global random states a training step draws from (python, numpy, torch CPU, every CUDA device)."""
     import random
@@ -225,17 +250,29 @@ def set_determinism(seed: int, threads: int | None = None) -> None:
         torch.set_num_threads(threads)
 
 
-def build_trainer(config: RunConfig, run_dir: Path | None, callbacks=(), progress: bool = True, **overrides):
+def build_trainer(config: RunConfig, run_dir: Path | None, callbacks=(), progress: bool = True,
+                  ddp_worker: dict | None = None, **overrides):
     """A Lightning Trainer for ``config``: max_steps, last / best checkpoints under ``run_dir/checkpoints``,
     deterministic algorithms (warn-only: some CUDA kernels have none), no Lightning logger (MLflow is
     driven by ``benchmark.tracking``). ``progress``: Lightning's bar on a terminal, plain lines in a log
-    (``benchmark.train.progress``). The data module shards its own batches (``use_distributed_sampler`` off)."""
+    (``benchmark.train.progress``). The data module shards its own batches (``use_distributed_sampler`` off).
+
+    ``devices`` / ``strategy``: "auto" is one device; a DDP strategy is ``benchmark.train.ddp``'s (rank zero
+    starts the workers when it first fits, each joining ``ddp_worker``: the run's id and folder, dataset,
+    tracking URI, checkpoint to resume from and ``overrides``), with its signal callbacks first and last."""
     from pytorch_lightning.callbacks import ModelCheckpoint
 
     from benchmark.train.progress import progress_callbacks
 
     bar, progress_cbs = progress_callbacks(progress)
     cbs = [*progress_cbs, *callbacks]
+    strategy = "auto"
+    if config.strategy != "auto":
+        from benchmark.train import ddp
+
+        strategy = ddp.make_strategy(config, ddp_worker)
+        first, last = ddp.signal_callbacks()  # around stop_on_signal: every process stops on rank zero's signal
+        cbs = [first, *cbs, last]
     if run_dir is not None:
         ckpt_dir = Path(run_dir) / "checkpoints"
         cbs.append(ModelCheckpoint(dirpath=ckpt_dir, filename="last", every_n_train_steps=config.checkpoint_every_n_steps,
@@ -243,14 +280,15 @@ def build_trainer(config: RunConfig, run_dir: Path | None, callbacks=(), progres
         if config.model_selection:  # else no validation: the run tests its last weights (the paper's protocol)
             cbs.append(ModelCheckpoint(dirpath=ckpt_dir, filename="best", monitor="val/exact", mode="max",
                                        save_top_k=1, save_weights_only=True, enable_version_counter=False))
-    kwargs = dict(
-        max_steps=config.max_steps, max_epochs=-1, accelerator=config.accelerator, devices=1,
-        precision=config.precision, deterministic="warn", logger=False, callbacks=cbs,
-        enable_checkpointing=run_dir is not None, enable_progress_bar=bar, enable_model_summary=False,
-        check_val_every_n_epoch=config.val_every_n_epochs, num_sanity_val_steps=0,
-        gradient_clip_val=config.gradient_clip, default_root_dir=str(run_dir) if run_dir else None,
-        use_distributed_sampler=False, limit_val_batches=None if config.model_selection else 0,
-    )
+    kwargs = {
+        "max_steps": config.max_steps, "max_epochs": -1, "accelerator": config.accelerator,
+        "devices": config.devices, "strategy": strategy, "precision": config.precision, "deterministic": "warn",
+        "logger": False, "callbacks": cbs, "enable_checkpointing": run_dir is not None, "enable_progress_bar": bar,
+        "enable_model_summary": False, "check_val_every_n_epoch": config.val_every_n_epochs,
+        "num_sanity_val_steps": 0, "gradient_clip_val": config.gradient_clip,
+        "default_root_dir": str(run_dir) if run_dir else None, "use_distributed_sampler": False,
+        "limit_val_batches": None if config.model_selection else 0,
+    }
     kwargs.update(overrides)
     return pl.Trainer(**kwargs)
 
@@ -265,7 +303,7 @@ def load_checkpoint(path) -> tuple[torch.nn.Module, RunConfig]:
         raise CheckpointError(f"{path}: checkpoint not found")
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:
+    except Exception as e:  # noqa: BLE001 - whatever the file is, it is not a checkpoint we can read
         first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise CheckpointError(f"{path}: not a readable weights-only checkpoint ({first[:200]})") from None
     hp = ckpt.get("hyper_parameters", {}) if isinstance(ckpt, dict) else {}

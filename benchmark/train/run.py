@@ -372,10 +372,15 @@ def _fit_and_test(config, tracker, run_id, run_dir, data, manifest, t0) -> RunRe
 
 def _train_and_test(config, tracker, run_id, run_dir, data, manifest, resume_ckpt, progress, callbacks,
                     trainer_overrides, t0) -> RunResult:
-    import torch
-
     from benchmark.inputs.datamodule import ForSceneDataModule
-    from benchmark.train.recipe import build_trainer, make_recipe, needs_depth, set_determinism
+    from benchmark.train import ddp
+    from benchmark.train.recipe import (
+        build_trainer,
+        gather_predictions,
+        make_recipe,
+        needs_depth,
+        set_determinism,
+    )
 
     set_determinism(config.seed, config.threads)
     dm = ForSceneDataModule(data, replace(config.input, depth=needs_depth(config.model)),  # depth: the model's contract
@@ -387,7 +392,10 @@ def _train_and_test(config, tracker, run_id, run_dir, data, manifest, resume_ckp
                     "n_test_held_out": int((dm.splits["test"].table["category"] == config.held_out).sum())})
     weights = dm.class_weights(config.class_weight_power)
     recipe = make_recipe(config, weights, pretrained="none" if resume_ckpt is not None else None)
-    trainer = build_trainer(config, run_dir, callbacks=callbacks, progress=progress, **trainer_overrides)
+    worker = {"run_id": run_id, "run_dir": str(run_dir), "data": str(data), "tracking_uri": tracker.uri,  # devices > 1
+              "resume": str(resume_ckpt) if resume_ckpt else None, "trainer_overrides": trainer_overrides}
+    trainer = build_trainer(config, run_dir, callbacks=callbacks, progress=progress, ddp_worker=worker,
+                            **trainer_overrides)
     log(f"training {config.model} ({sum(p.numel() for p in recipe.parameters()):,} parameters) for "
         f"{config.max_steps} steps on {len(dm.splits['train'])} pushes at {config.size[0]}x{config.size[1]}"
         + (f", resuming from {resume_ckpt}" if resume_ckpt else ""))
@@ -396,11 +404,13 @@ def _train_and_test(config, tracker, run_id, run_dir, data, manifest, resume_ckp
 
     ckpt_dir = run_dir / "checkpoints"
     best = ckpt_dir / "best.ckpt"
-    if not best.is_file():  # no validation ran (max_steps under one validation period): the last weights
-        trainer.save_checkpoint(best, weights_only=True)
-    batches = trainer.predict(recipe, datamodule=dm, ckpt_path=str(best))  # [{"row", "pred"}] per batch
-    rows = torch.cat([b["row"] for b in batches])
-    preds = torch.cat([b["pred"] for b in batches])[torch.argsort(rows)].numpy()  # (N, 6) in test-table order
+    if not trainer.strategy.broadcast(best.is_file()):  # no validation ran (max_steps under one validation
+        trainer.save_checkpoint(best, weights_only=True)  # period): the last weights; rank zero's view for all
+    batches = trainer.predict(recipe, datamodule=dm, ckpt_path=str(best))  # [{"row", "pred"}] per batch, this process's
+    preds = gather_predictions(trainer, batches, len(dm.splits["test"])).numpy()  # (N, 6) test-table order, all processes
+    ddp.finish(trainer)  # several devices: the workers leave here; rank zero alone evaluates and logs
+    if not trainer.is_global_zero:
+        return None
 
     train = _split_tables(dm.table, config)[0]  # the table the data module loaded; floors fit on train_splits
     return _finish(config, tracker, run_id, run_dir, data, train, dm.splits["test"].table, preds, global_step, t0,
