@@ -40,6 +40,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from benchmark.errors import ForSceneError
+from benchmark.files.atomic import pid_alive
 
 LOCK_NAME = "run.lock"  # in the run folder
 ENDED_TAG = "forscene.ended"  # why a run that did not end itself was ended ("process died")
@@ -71,13 +72,7 @@ def _alive_here(info: dict) -> bool:
     pid = info.get("pid")
     if info.get("host") != socket.gethostname() or not isinstance(pid, int) or pid <= 0:
         return False
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
+    return pid_alive(pid)
 
 
 def _same_file(fd: int, path: Path) -> bool:

@@ -3,6 +3,7 @@ tiny procedural dataset and one real SQLite MLflow store per session."""
 
 from __future__ import annotations
 
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -88,3 +89,13 @@ def tiny_run(tiny_dataset, mlflow_store, tmp_path_factory) -> dict:
     match = re.search(r"MLflow run id: (\w+)", text)
     return {"rc": rc, "stdout": text, "run_id": match.group(1) if match else None, "runs_dir": runs,
             "uri": mlflow_store}
+
+def refused(proc: subprocess.CompletedProcess, *names: str) -> str:
+    """Assert a clean refusal: exit 2, one error line holding every one of ``names``, no traceback."""
+    assert proc.returncode == 2, (proc.returncode, proc.stdout[-2000:], proc.stderr[-2000:])
+    assert "Traceback" not in proc.stderr, proc.stderr
+    errors = [line for line in proc.stderr.splitlines() if line.startswith("forscene-bench: error:")]
+    assert len(errors) == 1, proc.stderr
+    for name in names:
+        assert name in errors[0], (name, errors[0])
+    return errors[0]

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import refused
 
 FIGURE2 = Path(__file__).parent / "scenes" / "figure2.json"
 CLI = str(Path(sys.executable).with_name("forscene-bench"))
@@ -46,15 +47,6 @@ def in_process(monkeypatch, capsys):
     return call
 
 
-def refused(proc: subprocess.CompletedProcess, *names: str) -> str:
-    """Assert a clean refusal: exit 2, one error line holding every one of ``names``, no traceback."""
-    assert proc.returncode == 2, (proc.returncode, proc.stdout[-2000:], proc.stderr[-2000:])
-    assert "Traceback" not in proc.stderr, proc.stderr
-    errors = [line for line in proc.stderr.splitlines() if line.startswith("forscene-bench: error:")]
-    assert len(errors) == 1, proc.stderr
-    for name in names:
-        assert name in errors[0], (name, errors[0])
-    return errors[0]
 
 
 def tree(folder: Path) -> set[str]:

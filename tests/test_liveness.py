@@ -21,7 +21,7 @@ import zipfile
 from pathlib import Path
 
 import pytest
-from conftest import TINY_SIZE, tiny_sets
+from conftest import TINY_SIZE, refused, tiny_sets
 
 CLI = str(Path(sys.executable).with_name("forscene-bench"))
 MAX_STEPS = 24
@@ -37,15 +37,6 @@ def cli(*args, cwd=None, timeout=600) -> subprocess.CompletedProcess:
                           timeout=timeout, check=False)
 
 
-def refused(proc: subprocess.CompletedProcess, *names: str) -> str:
-    """Exit 2, one ``forscene-bench: error:`` line holding every one of ``names``, no traceback."""
-    assert proc.returncode == 2, (proc.returncode, proc.stdout[-2000:], proc.stderr[-2000:])
-    assert "Traceback" not in proc.stderr, proc.stderr
-    errors = [line for line in proc.stderr.splitlines() if line.startswith("forscene-bench: error:")]
-    assert len(errors) == 1, proc.stderr
-    for name in names:
-        assert name in errors[0], (name, errors[0])
-    return errors[0]
 
 
 def hold(run_dir: Path):

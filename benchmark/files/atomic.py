@@ -95,7 +95,8 @@ def atomic_folder(path: str | os.PathLike, overwrite: bool = False) -> Iterator[
             shutil.rmtree(tmp, ignore_errors=True)
 
 
-def _pid_alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
+    """Process ``pid`` exists (signal 0 reaches it, or it belongs to another user)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
@@ -118,7 +119,7 @@ def clean_stale_temporaries(folder: str | os.PathLike) -> list[Path]:
             pid = int(p.name.split(TMP_MARK, 1)[1].split("-", 1)[0])
         except ValueError:
             continue
-        if pid != os.getpid() and not _pid_alive(pid):
+        if pid != os.getpid() and not pid_alive(pid):
             shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
             removed.append(p)
     return removed
