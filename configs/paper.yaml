@@ -38,3 +38,28 @@ models:
     input_size: 224
     batch_size: 96
     max_steps: 35000
+  "regression_alexnet":  # the Table 1 regression baseline keeps its image tower's recipe
+    input_size: 227
+    batch_size: 128
+    max_steps: 15000
+  "regression_resnet":
+    input_size: 224
+    batch_size: 96
+    max_steps: 35000
+  "feedback_resnet_depth":  # ResNet-18 towers: as resnet
+    input_size: 224
+    batch_size: 96
+    max_steps: 35000
+  "cropforce*":  # beyond the paper: small towers from scratch (no ImageNet weights), the quick recipe, longer
+    pretrained: none
+    optimizer: adamw
+    lr: 3.0e-4
+    lr_final: 1.0e-4
+    weight_decay: 1.0e-4
+    class_weight_power: 0.0
+    input_size: 64
+    force_sigma_min_px: 6.0
+    batch_size: 128
+    max_steps: 10000
+    model_kwargs:
+      hidden: 256

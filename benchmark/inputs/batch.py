@@ -7,7 +7,9 @@ A raw batch (dict of CPU tensors, built only by :func:`raw_batch`, for a split's
 ``impulse`` (|J|, N s) (B,) float32, ``src_hw`` (B, 2) int64 (each row's own source size), and where known ``labels``
 (B, 6) int64, ``velocities`` (B, 6, 3) float32 (the six sampled centre-of-mass velocities, m/s, world frame:
 the push table's ``velocities`` column, what the regression baseline is trained on) and ``row`` (B,) int64
-(the row in the split's table).
+(the row in the split's table), ``category`` (B,) int64 (the pushed object's index in
+``benchmark.scenes.categories.PUSHED_CATEGORIES``, -1 for another name: a training target of auxiliary tasks,
+never a model input).
 
 :func:`make_model_inputs` turns it into what a model sees (paper, "Model architecture"; REFERENCE.md):
 
@@ -48,11 +50,12 @@ DEPTH_CENTRE, DEPTH_SCALE = 0.5, 0.25  # depth channel = (d / 8 m - centre) / sc
 
 
 def raw_batch(rgb, box, impact, azimuth, impulse, src_hw, depth=None, labels=None, rows=None,
-              mirror=None, velocities=None) -> dict[str, torch.Tensor]:
+              mirror=None, velocities=None, category=None) -> dict[str, torch.Tensor]:
     """Arrays of B pushes (numpy, any numeric dtype) -> the raw batch of the module docstring.
 
     ``rgb`` (B, H, W, 3) uint8 and ``depth`` (B, H, W) uint16 mm are already at the model input size;
-    ``mirror`` (B,) bool: rows to mirror left-right (:func:`mirror_`), None: none; ``velocities`` (B, 6, 3) m/s.
+    ``mirror`` (B,) bool: rows to mirror left-right (:func:`mirror_`), None: none; ``velocities`` (B, 6, 3) m/s;
+    ``category`` (B,) the pushed object's index in ``PUSHED_CATEGORIES`` (-1: unknown), a training target only.
     """
     batch = {
         "rgb": torch.from_numpy(np.ascontiguousarray(rgb, dtype=np.uint8)),
@@ -66,6 +69,8 @@ def raw_batch(rgb, box, impact, azimuth, impulse, src_hw, depth=None, labels=Non
         batch["labels"] = torch.from_numpy(np.asarray(labels, dtype=np.int64))
     if rows is not None:
         batch["row"] = torch.from_numpy(np.asarray(rows, dtype=np.int64))
+    if category is not None:
+        batch["category"] = torch.from_numpy(np.asarray(category, dtype=np.int64).reshape(-1))
     if velocities is not None:
         batch["velocities"] = torch.from_numpy(np.array(velocities, dtype=np.float32).reshape(len(batch["box"]), -1, 3))
     if depth is not None:
@@ -170,7 +175,7 @@ def make_model_inputs(raw: dict[str, torch.Tensor], depth: bool, force_sigma_min
         channels.append(((d - DEPTH_CENTRE) / DEPTH_SCALE).unsqueeze(1))
     out = {"image": torch.cat(channels, dim=1), "force_image": force,  # (B, C, H, W), (B, 3, H, W)
            "force_vector": force_vector(raw)}  # (B, 9)
-    for key in ("labels", "velocities", "row"):
+    for key in ("labels", "velocities", "row", "category"):
         if key in raw:
             out[key] = raw[key]
     return out

@@ -25,7 +25,13 @@ import numpy as np
 import pytorch_lightning as pl
 import torch
 
-from benchmark.data.format import LABEL_COLUMNS, SPLITS, impulse_magnitude, load_manifest, load_pushes
+from benchmark.data.format import (
+    LABEL_COLUMNS,
+    SPLITS,
+    impulse_magnitude,
+    load_manifest,
+    load_pushes,
+)
 from benchmark.errors import DatasetError
 from benchmark.inputs.batch import (  # noqa: F401  (re-exported: the names a model input is made with)
     IMAGENET_MEAN,
@@ -38,8 +44,7 @@ from benchmark.inputs.batch import (  # noqa: F401  (re-exported: the names a mo
 from benchmark.inputs.cache import InputCache
 from benchmark.inputs.config import InputConfig, as_size, seen_pushes  # noqa: F401  (re-exported)
 from benchmark.labels.directions import NUM_CLASSES, SEQUENCE_LENGTH
-
-
+from benchmark.scenes.categories import PUSHED_CATEGORIES
 
 # --------------------------------------------------------------------------------------- one split
 
@@ -49,7 +54,7 @@ class PushSplit(torch.utils.data.Dataset):
 
     ``__getitems__(rows)``: ``rows`` a list of row numbers, or a (B, 2) array of (row, mirror) pairs as
     :class:`EpochBatches` yields them; the raw batch is :func:`benchmark.inputs.batch.raw_batch`'s, with
-    ``labels``, ``velocities`` and ``row`` (the row in :attr:`table`).
+    ``labels``, ``velocities``, ``category`` and ``row`` (the row in :attr:`table`).
     """
 
     def __init__(self, table, cache: InputCache, depth: bool):
@@ -68,6 +73,8 @@ class PushSplit(torch.utils.data.Dataset):
         self.src_hw = t[["image_height", "image_width"]].to_numpy(np.int64)  # (N, 2)
         self.labels = t[LABEL_COLUMNS].to_numpy(np.int64)  # (N, 6)
         self.velocities = np.array(t["velocities"].tolist(), dtype=np.float32).reshape(len(t), SEQUENCE_LENGTH, 3)  # (N, 6, 3) m/s
+        index = {name: i for i, name in enumerate(PUSHED_CATEGORIES)}
+        self.category = np.array([index.get(c, -1) for c in t["category"]], dtype=np.int64)  # (N,), -1: unknown
 
     def __len__(self) -> int:
         return len(self.table)
@@ -87,7 +94,7 @@ class PushSplit(torch.utils.data.Dataset):
             depth[order] = self.cache.depth[images[order]]
         return raw_batch(rgb, self.box[rows], self.impact[rows], self.azimuth[rows], self.impulse[rows],
                          self.src_hw[rows], depth=depth, labels=self.labels[rows], rows=rows,
-                         mirror=mirror, velocities=self.velocities[rows])
+                         mirror=mirror, velocities=self.velocities[rows], category=self.category[rows])
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
         return {k: v[0] for k, v in self.__getitems__([i]).items()}

@@ -101,17 +101,26 @@ class SequenceRecipe(pl.LightningModule):
                      for k, v in batch.items()}
         return self.model(batch)  # (B, T, C) logits, or the model's own output (see output_loss)
 
+    def _logits(self, output: torch.Tensor) -> torch.Tensor:
+        """The sequence logits in ``output``: the model's ``sequence_logits(output)`` if it has one (a model with
+        auxiliary outputs after the logits), else the output itself."""
+        return self.model.sequence_logits(output) if hasattr(self.model, "sequence_logits") else output
+
     def output_loss(self, output: torch.Tensor, batch) -> torch.Tensor:
-        """The model's ``output_loss(output, batch)`` if it has one, else the paper's weighted cross entropy."""
+        """The model's ``output_loss(output, batch)`` if it has one, else the paper's weighted cross entropy on
+        the sequence logits, plus the model's ``auxiliary_loss(output, batch)`` where it has one."""
         if hasattr(self.model, "output_loss"):
             return self.model.output_loss(output, batch)
-        return weighted_sequence_loss(output, batch["labels"], self.class_weights)
+        loss = weighted_sequence_loss(self._logits(output), batch["labels"], self.class_weights)
+        if hasattr(self.model, "auxiliary_loss"):
+            loss = loss + self.model.auxiliary_loss(output, batch)
+        return loss
 
     def decode(self, output: torch.Tensor) -> torch.Tensor:
         """(B, T) int64 labels: the model's ``decode_output(output)`` if it has one, else greedy argmax."""
         if hasattr(self.model, "decode_output"):
             return self.model.decode_output(output)
-        return predict_labels(output)
+        return predict_labels(self._logits(output))
 
     def training_step(self, batch, batch_idx):
         loss = self.output_loss(self(batch), batch)
