@@ -212,3 +212,19 @@ def test_training_batches_carry_the_pushed_objects_category(tiny_dataset):
     batch = dm.on_after_batch_transfer(raw, 0)
     names = split.table["category"].to_numpy()[batch["row"].numpy()]
     assert batch["category"].tolist() == [PUSHED_CATEGORIES.index(n) for n in names]  # mirroring keeps it
+
+
+def test_registered_cropforce_resolves_with_its_ablation_switches():
+    from benchmark.train.config import resolve_config
+
+    config = resolve_config("cropforce_depth", "quick", None,
+                            ["model_kwargs.force_vector=false", "model_kwargs.force_image=true"])
+    assert config.lr == 1e-3  # the quick profile's cropforce* entry
+    assert config.model_kwargs["force_image"] is True and config.model_kwargs["force_vector"] is False
+    model = FeedbackNet(FeedbackConfig(**{**TINY, "tower": "small", "decoder": "steps", "force_vector": False,
+                                          "force_image": True, "fc_width": 64})).eval()
+    batch = _batch()
+    batch["force_image"] = torch.rand(3, 3, 64, 64)
+    assert model(batch).shape == (3, 6, NUM_CLASSES)
+    assert "beyond the paper" in model_info("cropforce")["description"].lower()
+    assert "depth" not in model_info("cropforce")["input_contract"]["inputs"]

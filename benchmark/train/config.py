@@ -277,11 +277,11 @@ def check_network_input(entry, config: RunConfig) -> None:
         raise ConfigError(f"model {entry.name!r}: bad model_kwargs {config.model_kwargs} ({e})") from None
     except Exception:  # noqa: BLE001 - a factory that needs real tensors or files: checked when it runs
         return
-    batch = {"image": torch.zeros(2, entry.image_channels, h, w, device="meta")}
-    if entry.force_channels:
-        batch["force_image"] = torch.zeros(2, entry.force_channels, h, w, device="meta")
-    if "force_vector" in entry.inputs:
-        batch["force_vector"] = torch.zeros(2, INPUT_CHANNELS["force_vector"], device="meta")
+    # every input a data-module batch carries (benchmark.inputs.batch.make_model_inputs makes the force image and
+    # the force vector for every model): a switch in model_kwargs may make a model read one its contract omits
+    batch = {"image": torch.zeros(2, entry.image_channels, h, w, device="meta"),
+             "force_image": torch.zeros(2, INPUT_CHANNELS["force_image"], h, w, device="meta"),
+             "force_vector": torch.zeros(2, INPUT_CHANNELS["force_vector"], device="meta")}
     try:
         with torch.no_grad():
             model.eval()(batch)
