@@ -24,11 +24,13 @@ from dataclasses import dataclass, fields
 
 from benchmark.errors import ConfigError
 from benchmark.inputs.config import as_size
-from benchmark.train.config import ACCELERATORS, PRECISIONS, parse_override
-from benchmark.train.config import KEYS as RUN_KEYS
 from benchmark.train.config import (
-    _coerce as coerce_run_key,  # private there; see SHARED_KEYS
+    ACCELERATORS,
+    PRECISIONS,
+    coerce_value,
+    parse_override,
 )
+from benchmark.train.config import KEYS as RUN_KEYS
 
 DEFAULT_PROFILE = "quick"
 
@@ -84,9 +86,9 @@ OWN_NUMBERS = {"si_lambda": float, "decoder_width": int, "log_every_n_steps": in
 
 def _coerce(key: str, value, source: str):
     """``value`` checked against the key's type: a shared key by the run config's rule (train.config's
-    ``_coerce``), a depth-only key as an int or a float (ints accepted for floats; YAML 1.1's "1e-3" string too)."""
+    ``coerce_value``), a depth-only key as an int or a float (ints accepted for floats; YAML 1.1's "1e-3" string too)."""
     if key in SHARED_KEYS:
-        return coerce_run_key(key, value, source)
+        return coerce_value(key, value, source)
     kind = OWN_NUMBERS[key]
     if kind is float and isinstance(value, str):
         try:

@@ -120,8 +120,10 @@ KEYS = [*_OWN[: _OWN.index("default_scenes") + 1], *INPUT_KEYS, *_OWN[_OWN.index
 _DEFAULTS = {k: getattr(RunConfig(), k) for k in KEYS}  # the type of each flat key's value
 
 
-def _coerce(key: str, value, source: str):
-    """``value`` checked against the field's default type (ints accepted for floats)."""
+def coerce_value(key: str, value, source: str):
+    """``value`` of the flat run-config key ``key`` checked against the field's default type (ints accepted for
+    floats); ConfigError naming ``source`` and the key otherwise. Shared with the depth config
+    (``benchmark.depth.config``)."""
     default = _DEFAULTS[key]
     if key == "input_size":
         ok = isinstance(value, int) or (isinstance(value, (list, tuple)) and len(value) == 2
@@ -174,7 +176,7 @@ def apply_mapping(config: RunConfig, values: dict, source: str) -> RunConfig:
     for key, value in values.items():
         if key not in _DEFAULTS:
             raise ConfigError(f"{source}: unknown config key {key!r}; known keys: {', '.join(KEYS)}")
-        value = _coerce(key, value, source)
+        value = coerce_value(key, value, source)
         if key == "model_kwargs":
             value = {**config.model_kwargs, **value}
         setattr(config, key, value)
