@@ -259,12 +259,31 @@ def set_determinism(seed: int, threads: int | None = None) -> None:
         torch.set_num_threads(threads)
 
 
+def atomic_checkpoint_io():
+    """Lightning's ``TorchCheckpointIO`` whose every checkpoint (``last.ckpt``, ``best.ckpt``) is written under a
+    temporary name in its folder and renamed into place (``benchmark.files.atomic.atomic_path``): a process
+    killed while writing leaves the previous checkpoint whole (and a hidden temporary the next run removes)."""
+    from lightning_fabric.plugins.io.torch_io import TorchCheckpointIO
+
+    from benchmark.files.atomic import atomic_path
+
+    class AtomicCheckpointIO(TorchCheckpointIO):
+        def save_checkpoint(self, checkpoint, path, storage_options=None) -> None:
+            Path(path).parent.mkdir(parents=True, exist_ok=True)
+            with atomic_path(path) as tmp:
+                super().save_checkpoint(checkpoint, tmp, storage_options)
+
+    return AtomicCheckpointIO()
+
+
 def build_trainer(config: RunConfig, run_dir: Path | None, callbacks=(), progress: bool = True,
                   ddp_worker: dict | None = None, **overrides):
     """A Lightning Trainer for ``config``: max_steps, last / best checkpoints under ``run_dir/checkpoints``,
     deterministic algorithms (warn-only: some CUDA kernels have none), no Lightning logger (MLflow is
     driven by ``benchmark.tracking``). ``progress``: Lightning's bar on a terminal, plain lines in a log
     (``benchmark.train.progress``). The data module shards its own batches (``use_distributed_sampler`` off).
+
+    Checkpoints are written atomically (:func:`atomic_checkpoint_io`).
 
     ``devices`` / ``strategy``: "auto" is one device; a DDP strategy is ``benchmark.train.ddp``'s (rank zero
     starts the workers when it first fits, each joining ``ddp_worker``: the run's id and folder, dataset,
@@ -280,6 +299,7 @@ def build_trainer(config: RunConfig, run_dir: Path | None, callbacks=(), progres
         from benchmark.train import ddp
 
         strategy = ddp.make_strategy(config, ddp_worker)
+        strategy.checkpoint_io = atomic_checkpoint_io()
         first, last = ddp.signal_callbacks()  # around stop_on_signal: every process stops on rank zero's signal
         cbs = [first, *cbs, last]
     if run_dir is not None:
@@ -298,6 +318,8 @@ def build_trainer(config: RunConfig, run_dir: Path | None, callbacks=(), progres
         "default_root_dir": str(run_dir) if run_dir else None, "use_distributed_sampler": False,
         "limit_val_batches": None if config.model_selection else 0,
     }
+    if strategy == "auto":
+        kwargs["plugins"] = [atomic_checkpoint_io()]
     kwargs.update(overrides)
     return pl.Trainer(**kwargs)
 
