@@ -18,7 +18,7 @@ def test_checkpoint_is_written_and_no_temporary_is_left(tmp_path):
 
 
 def test_a_write_killed_midway_keeps_the_previous_checkpoint(tmp_path, monkeypatch):
-    import lightning_fabric.plugins.io.torch_io as torch_io
+    from lightning_fabric.plugins.io import torch_io
 
     io = atomic_checkpoint_io()
     path = tmp_path / "last.ckpt"
