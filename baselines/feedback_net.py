@@ -270,8 +270,9 @@ feedback_resnet_depth = register_model(
 
 
 def build_cropforce(**kwargs) -> FeedbackNet:
-    """``cropforce_depth``: :class:`FeedbackNet` with the light towers and the per-step head (the README's
-    ablation moves each switch from here)."""
+    """``cropforce_depth``: :class:`FeedbackNet` with the light towers and the per-step head. The shipped profiles
+    also set ``global_image=False`` (only the crop sees the image); the factory keeps ``FeedbackConfig``'s
+    ``True`` so that checkpoints written before that choice (their configs lack the key) rebuild as trained."""
     return FeedbackNet(FeedbackConfig(**{**CROPFORCE_DEFAULTS, **kwargs}))
 
 
@@ -279,8 +280,9 @@ CROPFORCE_DEFAULTS = dict(tower="small", decoder="steps")
 
 cropforce_depth = register_model(
     "cropforce_depth",
-    description="Beyond the paper: light CNN towers on the whole RGB-M-D image and on an object-centred crop, "
-    "the force as numbers, one linear layer to the six steps' logits",
+    description="Beyond the paper: a light CNN on an object-centred crop of the RGB-M-D image (the profiles' "
+    "setting; model_kwargs.global_image=true adds a whole-image tower), the force as numbers, one linear layer "
+    "to the six steps' logits",
     input_contract=("rgb", "mask", "depth", "force_vector"),
     tiny_kwargs=dict(hidden=32, crop_size=32),
 )(build_cropforce)

@@ -63,3 +63,4 @@ models:
     max_steps: 10000
     model_kwargs:
       hidden: 256
+      global_image: false

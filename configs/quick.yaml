@@ -44,5 +44,9 @@ defaults:
 models:
   "cropforce*":  # beyond the paper (baselines/feedback_net.py): 1.0M parameters from scratch learn faster at
     # lr 1e-3 -> 1e-4 (seed 0 / 1 val exact 37.3 / 38.9, test 41.0 / 41.0) than at 3e-4 (37.7 / -, 40.0 / -) or
-    # with 3,000 steps at 3e-4 (37.7 / 37.3, 41.1 / 39.0); model_kwargs fc_width and input_init_std are unused
+    # with 3,000 steps at 3e-4 (37.7 / 37.3, 41.1 / 39.0); model_kwargs fc_width and input_init_std are unused.
+    # Without the whole-image tower (only the object-centred crop sees the image) validation exact rose from
+    # 37.3 / 38.9 / 38.2 to 39.0 / 40.0 (seeds 0 / 1 / 2): the README's ablation
     lr: 1.0e-3
+    model_kwargs:
+      global_image: false

@@ -24,14 +24,15 @@ import numpy as np
 
 MODEL = "cropforce_depth"
 ROWS: dict[str, tuple[str, list[str], str]] = {  # name: (model, --set overrides, what moved)
-    "full": (MODEL, [], "the model as registered"),
-    "no_crop": (MODEL, ["model_kwargs.crop=false"], "- the object-centred crop tower"),
-    "no_whole_image": (MODEL, ["model_kwargs.global_image=false"], "- the whole-image tower"),
+    "full": (MODEL, [], "as registered: the crop tower, the force numbers, the per-step layer"),
+    "whole_image": (MODEL, ["model_kwargs.global_image=true"], "+ a whole-image tower beside the crop"),
+    "whole_image_no_crop": (MODEL, ["model_kwargs.global_image=true", "model_kwargs.crop=false"],
+                            "a whole-image tower instead of the crop"),
     "no_depth": ("cropforce", [], "- the depth channel (RGB-M only)"),
     "force_image": (MODEL, ["model_kwargs.force_vector=false", "model_kwargs.force_image=true"],
                     "the force as the paper's force image (AlexNet tower), not as numbers"),
-    "paper_decoder": (MODEL, ["model_kwargs.decoder=paper"], "the paper's ReLU RNN instead of the per-step layer"),
     "feedback_decoder": (MODEL, ["model_kwargs.decoder=feedback"], "a GRU fed its previous label (teacher forcing)"),
+    "paper_decoder": (MODEL, ["model_kwargs.decoder=paper"], "the paper's ReLU RNN instead of the per-step layer"),
     "aux_velocity": (MODEL, ["model_kwargs.aux_velocity=1.0"], "+ auxiliary velocity regression (weight 1)"),
     "aux_category": (MODEL, ["model_kwargs.aux_category=1.0"], "+ auxiliary category classification (weight 1)"),
     "resnet_towers": (MODEL, ["model_kwargs.tower=resnet18"], "ResNet-18 towers instead of the small ones"),
