@@ -42,7 +42,7 @@ defaults:
     hidden: 256
     input_init_std: 0.02
 models:
-  "cropforce*":  # beyond the paper (baselines/feedback_net.py): 1.0M parameters from scratch learn faster at
+  "cropforce*":  # beyond the paper (baselines/feedback_net.py): 0.5-1.0M parameters from scratch learn faster at
     # lr 1e-3 -> 1e-4 (seed 0 / 1 val exact 37.3 / 38.9, test 41.0 / 41.0) than at 3e-4 (37.7 / -, 40.0 / -) or
     # with 3,000 steps at 3e-4 (37.7 / 37.3, 41.1 / 39.0); model_kwargs fc_width and input_init_std are unused.
     # Without the whole-image tower (only the object-centred crop sees the image) validation exact rose from
