@@ -244,10 +244,23 @@ def exact_by_push(record: Record):
     return pd.Series(right, index=df["push_id"].astype(str).to_numpy())
 
 
+def seed_share_by_push(records: list[Record]):
+    """Each test push scored by the share of ``records`` (a method's seeds) that got it exactly right: a pandas
+    Series indexed by push_id (what the paired bootstrap compares); None if a run has no predictions or there is
+    no run."""
+    import pandas as pd
+
+    per_run = [exact_by_push(r) for r in records]
+    if not per_run or any(s is None for s in per_run):
+        return None
+    return pd.concat(per_run, axis=1).mean(axis=1)
+
+
 # ------------------------------------------------------------------------------------------- tables
 
 
-def _mean_std(values) -> tuple[float, float]:
+def mean_std(values) -> tuple[float, float]:
+    """(mean, std with ddof 1) of the values that are not None / NaN; std NaN for one value, both NaN for none."""
     v = np.asarray([x for x in values if x is not None and not (isinstance(x, float) and math.isnan(x))], float)
     if v.size == 0:
         return float("nan"), float("nan")
@@ -328,11 +341,10 @@ def zoo_table(records: list[Record], reference: dict, rng_seed: int = 0, n_boot:
         row = {"method": first.label, "model": first.model, "kind": first.kind, "runs": len(runs),
                "seeds": ",".join(sorted({r.seed for r in runs}, key=str)), "run_ids": ",".join(r.run_id for r in runs)}
         for c in COLUMNS:
-            row[f"{c}_mean"], row[f"{c}_std"] = _mean_std([100.0 * r.metrics.get(c, float("nan")) for r in runs])
+            row[f"{c}_mean"], row[f"{c}_std"] = mean_std([100.0 * r.metrics.get(c, float("nan")) for r in runs])
         row["paper_exact"], row["paper_edit_1"] = paper_numbers(reference, first.model, first.kind)
         rows.append(row)
-        per_run = [exact_by_push(r) for r in runs]
-        scores[first.label] = None if any(s is None for s in per_run) else pd.concat(per_run, axis=1).mean(axis=1)
+        scores[first.label] = seed_share_by_push(runs)
     df = pd.DataFrame(rows)
     if df.empty:
         return df
@@ -374,12 +386,12 @@ def held_out_table(records: list[Record], label: str, reference: dict):
         mine = [r for r in held if r.held_out == c]
         row = {"held_out": c, "n_test_held_out": int(mine[0].held_metrics.get("n", mine[0].metrics.get(f"n_cat/{c}", 0))),
                "runs": len(mine), "seen_runs": len(seen)}
-        row["full_exact_mean"], row["full_exact_std"] = _mean_std([100 * r.metrics["exact"] for r in mine])
-        row["full_exact_moving_mean"], row["full_exact_moving_std"] = _mean_std(
+        row["full_exact_mean"], row["full_exact_std"] = mean_std([100 * r.metrics["exact"] for r in mine])
+        row["full_exact_moving_mean"], row["full_exact_moving_std"] = mean_std(
             [100 * r.metrics.get("exact_moving", float("nan")) for r in mine])
-        row["held_out_exact_mean"], row["held_out_exact_std"] = _mean_std(
+        row["held_out_exact_mean"], row["held_out_exact_std"] = mean_std(
             [100 * r.held_metrics.get("exact", float("nan")) for r in mine])
-        row["seen_exact_mean"], row["seen_exact_std"] = _mean_std(
+        row["seen_exact_mean"], row["seen_exact_std"] = mean_std(
             [100 * r.metrics.get(f"exact_cat/{c}", float("nan")) for r in seen])
         row["drop_mean"] = row["seen_exact_mean"] - row["held_out_exact_mean"]
         row["paper_exact"] = float(paper.get(c, float("nan")))
@@ -393,8 +405,8 @@ def held_out_table(records: list[Record], label: str, reference: dict):
     avg["drop_mean"] = float(df["drop_mean"].mean())
     all_seen = {"held_out": "all categories seen", "runs": len(seen), "seen_runs": len(seen),
                 "paper_exact": float(paper.get("all_categories_seen", float("nan")))}
-    all_seen["full_exact_mean"], all_seen["full_exact_std"] = _mean_std([100 * r.metrics["exact"] for r in seen])
-    all_seen["full_exact_moving_mean"], all_seen["full_exact_moving_std"] = _mean_std(
+    all_seen["full_exact_mean"], all_seen["full_exact_std"] = mean_std([100 * r.metrics["exact"] for r in seen])
+    all_seen["full_exact_moving_mean"], all_seen["full_exact_moving_std"] = mean_std(
         [100 * r.metrics.get("exact_moving", float("nan")) for r in seen])
     df = pd.concat([df, pd.DataFrame([avg, all_seen])], ignore_index=True)
     df.insert(0, "method", label)
@@ -644,7 +656,7 @@ def _relaxed(g: Group) -> dict:
     out = {}
     for label in g.zoo["method"]:
         runs = [r for r in g.records if r.label == label and r.held_out is None]
-        stats = {k: _mean_std([100 * r.metrics.get(k, float("nan")) for r in runs]) for k in keys}
+        stats = {k: mean_std([100 * r.metrics.get(k, float("nan")) for r in runs]) for k in keys}
         out[label] = ({k: v[0] for k, v in stats.items()}, {k: (0.0 if math.isnan(v[1]) else v[1]) for k, v in stats.items()})
     return out
 

@@ -65,10 +65,11 @@ def main(argv=None) -> int:
     from benchmark.eval.significance import paired_bootstrap
     from benchmark.leaderboard import (
         collect,
-        exact_by_push,
         fmt,
         markdown_table,
+        mean_std,
         method_of,
+        seed_share_by_push,
     )
     from benchmark.sweep import config_params, grid_configs, run_sweep
     from benchmark.tracking import resolve_tracking_uri
@@ -92,13 +93,8 @@ def main(argv=None) -> int:
         return list(found.values())
 
     def summary(runs) -> dict:
-        exact = [100 * x.metrics["exact"] for x in runs]
-        edit = [100 * x.metrics["edit_1"] for x in runs]
-        per_push = [exact_by_push(x) for x in runs]
-        score = None if not runs or any(s is None for s in per_push) else pd.concat(per_push, axis=1).mean(axis=1)
-        return {"runs": len(runs), "exact": (np.mean(exact), np.std(exact, ddof=1) if len(exact) > 1 else np.nan)
-                if runs else (np.nan, np.nan), "edit_1": (np.mean(edit), np.std(edit, ddof=1) if len(edit) > 1
-                                                          else np.nan) if runs else (np.nan, np.nan), "score": score}
+        return {"runs": len(runs), "exact": mean_std([100 * x.metrics["exact"] for x in runs]),
+                "edit_1": mean_std([100 * x.metrics["edit_1"] for x in runs]), "score": seed_share_by_push(runs)}
 
     rule = summary(runs_of("force_direction", "force_direction"))
     oracle = summary(runs_of(ORACLE, ORACLE))
