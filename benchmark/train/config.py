@@ -60,6 +60,8 @@ class RunConfig:
     weight_decay: float = 5e-4  # L2 penalty (SGD) / decoupled decay (adamw)
     gradient_clip: float | None = None  # clip the gradient norm at this value (None: no clipping)
     class_weight_power: float = 1.0  # q_t = (1 / frequency) ** power; 1 is the paper's inverse frequency
+    force_warmup_steps: int = 0  # before training: N steps teaching the force tower to read synthetic force
+    #    images (benchmark.train.force_warmup; an init, no dataset labels); 0: none (the paper's recipe)
     # -- schedule of evaluation and checkpoints
     model_selection: bool = True  # test the checkpoint of best val exact; false: the last weights, no validation
     val_every_n_epochs: int = 1  # validate (and keep the best checkpoint by val exact) every N epochs
@@ -362,6 +364,8 @@ def check_config(config: RunConfig) -> None:
         raise ConfigError(f"gradient_clip must be positive or null, got {config.gradient_clip}")
     if config.class_weight_power < 0:
         raise ConfigError(f"class_weight_power must be >= 0, got {config.class_weight_power}")
+    if config.force_warmup_steps < 0:
+        raise ConfigError(f"force_warmup_steps must be >= 0 (0: no warm-up), got {config.force_warmup_steps}")
     if config.depth not in ("sensor", "predicted"):
         raise ConfigError(f"depth must be 'sensor' (the dataset's depth) or 'predicted' (a depth run's, see "
                           f"`forscene-bench depth train`), got {config.depth!r}")

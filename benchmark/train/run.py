@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmark.data.format import load_manifest
-from benchmark.errors import CheckpointError
+from benchmark.errors import CheckpointError, ConfigError
 from benchmark.files.atomic import write_json, write_text
 from benchmark.train.config import RunConfig, config_yaml, flat_params
 
@@ -392,6 +392,8 @@ def _train_and_test(config, tracker, run_id, run_dir, data, manifest, resume_ckp
                     "n_test_held_out": int((dm.splits["test"].table["category"] == config.held_out).sum())})
     weights = dm.class_weights(config.class_weight_power)
     recipe = make_recipe(config, weights, pretrained="none" if resume_ckpt is not None else None)
+    if config.force_warmup_steps and resume_ckpt is None:  # a resumed run's weights come from its checkpoint
+        _warm_up_force_tower(recipe.model, config, dm.splits["train"].src_hw, tracker, run_dir.parent / "force_warmup")
     worker = {"run_id": run_id, "run_dir": str(run_dir), "data": str(data), "tracking_uri": tracker.uri,  # devices > 1
               "resume": str(resume_ckpt) if resume_ckpt else None, "trainer_overrides": trainer_overrides}
     trainer = build_trainer(config, run_dir, callbacks=callbacks, progress=progress, ddp_worker=worker,
@@ -415,6 +417,28 @@ def _train_and_test(config, tracker, run_id, run_dir, data, manifest, resume_ckp
     train = _split_tables(dm.table, config)[0]  # the table the data module loaded; floors fit on train_splits
     return _finish(config, tracker, run_id, run_dir, data, train, dm.splits["test"].table, preds, global_step, t0,
                    [(best, "checkpoints")])
+
+
+def _warm_up_force_tower(model, config: RunConfig, src_hw, tracker, cache_dir: Path) -> None:
+    """``force_warmup_steps`` > 0: the force tower learns to read synthetic force images first
+    (:mod:`benchmark.train.force_warmup`), or its cached result from ``cache_dir`` (``<runs>/force_warmup``);
+    what it reached is logged as metrics of the run, its cache key as the tag ``forscene.force_warmup``."""
+    import numpy as np
+
+    from benchmark.train.force_warmup import cached_warm_up
+
+    tower = getattr(model, "force_tower", None)
+    if tower is None:
+        raise ConfigError(f"force_warmup_steps={config.force_warmup_steps}: model {config.model!r} has no force "
+                          "tower (a force_tower attribute reading the force image); set force_warmup_steps=0")
+    stats, key, cached = cached_warm_up(tower, cache_dir, np.unique(np.asarray(src_hw), axis=0), config.size,
+                                        config.force_sigma_min_px, config.force_warmup_steps, config.seed)
+    log(f"force tower warmed up: {config.force_warmup_steps} steps on synthetic force images "
+        + (f"(cached {cache_dir / key}.pt, computed" if cached else "(computed")
+        + f" in {stats['force_warmup_seconds']:.0f} s), azimuth error median "
+        f"{stats['force_warmup_azimuth_error_median_deg']:.1f} deg (p90 {stats['force_warmup_azimuth_error_p90_deg']:.1f})")
+    tracker.log_metrics({f"warmup/{k}": v for k, v in stats.items()})
+    tracker.set_tags({"forscene.force_warmup": f"{key} ({'cached' if cached else 'computed'})"})
 
 
 def _write_outputs(run_dir: Path, config, data: Path, test, preds, metrics, floors) -> list[tuple[Path, str]]:

@@ -1,0 +1,109 @@
+"""The force-tower warm-up (benchmark/train/force_warmup.py): its synthetic pushes, targets, seed and effect."""
+
+import colorsys
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from benchmark.errors import ConfigError
+from benchmark.train.config import RunConfig, check_config
+from benchmark.train.force_warmup import (
+    synthetic_forces,
+    warm_up_force_tower,
+    warmup_batch,
+)
+
+FRAMES = torch.tensor([[480, 640]])
+
+
+def test_synthetic_pushes_cover_the_frame_and_the_impulse_range():
+    raw = synthetic_forces(4000, torch.tensor([[480, 640], [530, 730]]), torch.Generator().manual_seed(0))
+    u, v, (h, w) = raw["impact"][:, 0], raw["impact"][:, 1], raw["src_hw"].T
+    assert bool(((u >= 0) & (u < w) & (v >= 0) & (v < h)).all())
+    assert set(map(tuple, raw["src_hw"].tolist())) == {(480, 640), (530, 730)}
+    assert 0.0 <= float(raw["azimuth"].min()) and float(raw["azimuth"].max()) < 360.0
+    log_j = raw["impulse"].log()
+    assert math.log(0.04) <= float(log_j.min()) and float(log_j.max()) <= math.log(3.6)
+    # log-uniform: the median |J| is the geometric mean of the range, sqrt(0.04 * 3.6) = 0.379 N s
+    assert float(raw["impulse"].median()) == pytest.approx(0.379, rel=0.1)
+
+
+def test_targets_are_what_the_force_image_shows():
+    """The azimuth target is the hue of the blob's brightest pixel (decoded by colorsys, not by our code), the
+    impact target the brightest pixel's place in the frame."""
+    images, targets = warmup_batch(16, FRAMES, (64, 64), 6.0, torch.Generator().manual_seed(3))
+    assert images.shape == (16, 3, 64, 64) and targets.shape == (16, 5)
+    for image, (c, s, t, u, v) in zip(images.numpy(), targets.numpy()):
+        y, x = np.unravel_index(image.max(axis=0).argmax(), image.shape[1:])
+        r, g, b = image[:, y, x] / image[:, y, x].max()
+        hue, sat, _ = colorsys.rgb_to_hsv(r, g, b)
+        azimuth = math.degrees(math.atan2(s, c)) % 360.0
+        assert (hue * 360.0 - azimuth + 180.0) % 360.0 - 180.0 == pytest.approx(0.0, abs=1.0)
+        assert 0.0 <= t <= 1.0 and sat == pytest.approx(0.2 + 0.8 * t, abs=0.01)  # SATURATION_MIN 0.2
+        if 0 < x < 63 and 0 < y < 63:  # a blob cut by the border peaks at the border
+            assert (x + 0.5) / 64 - 0.5 == pytest.approx(u, abs=1.0 / 64)
+            assert (y + 0.5) / 64 - 0.5 == pytest.approx(v, abs=1.0 / 64)
+
+
+def _tower(seed=0):
+    from baselines.towers import ForceTower
+
+    torch.manual_seed(seed)
+    return ForceTower("none", fc_width=64)
+
+
+def test_the_same_seed_gives_the_same_tower_whatever_came_before():
+    a, b, c = _tower(0), _tower(1), _tower(2)  # different initial weights: the warm-up re-draws them
+    torch.manual_seed(5)
+    state = torch.get_rng_state()
+    for tower, seed in ((a, 0), (b, 0), (c, 1)):
+        torch.manual_seed(seed + 7)  # whatever the run drew before does not matter
+        warm_up_force_tower(tower, FRAMES, (64, 64), 6.0, steps=3, seed=seed, batch_size=8)
+    d = _tower()
+    torch.set_rng_state(state)
+    before = torch.rand(3)
+    torch.set_rng_state(state)
+    warm_up_force_tower(d, FRAMES, (64, 64), 6.0, steps=2, seed=0, batch_size=8)
+    assert torch.equal(torch.rand(3), before)  # the run's global generator is left as it was
+    sa, sb, sc = a.state_dict(), b.state_dict(), c.state_dict()
+    assert all(torch.equal(sa[k], sb[k]) for k in sa)
+    assert not all(torch.equal(sa[k], sc[k]) for k in sa)
+
+
+def test_the_warm_up_teaches_the_tower_to_read_the_azimuth():
+    """Untrained, the tower's linear read-out of the azimuth is off by about 90 degrees (median of a uniform
+    error); after 150 steps it is within a sector (45 degrees)."""
+    torch.set_num_threads(1)
+    before = warm_up_force_tower(_tower(), FRAMES, (64, 64), 6.0, steps=0, seed=0)
+    after = warm_up_force_tower(_tower(), FRAMES, (64, 64), 6.0, steps=150, seed=0, batch_size=32)
+    assert before["force_warmup_azimuth_error_median_deg"] > 60.0
+    assert after["force_warmup_azimuth_error_median_deg"] < 22.5
+    assert after["force_warmup_mse"] < before["force_warmup_mse"] / 2
+
+
+def test_negative_warm_up_steps_are_refused():
+    config = RunConfig()
+    config.force_warmup_steps = -1
+    with pytest.raises(ConfigError, match="force_warmup_steps must be >= 0"):
+        check_config(config)
+
+
+def test_a_cached_tower_is_the_computed_one_and_a_broken_cache_is_replaced(tmp_path):
+    from benchmark.train.force_warmup import cached_warm_up
+
+    computed, cached, again = _tower(0), _tower(1), _tower(2)
+    stats, key, hit = cached_warm_up(computed, tmp_path, FRAMES, (64, 64), 6.0, steps=2, seed=4, batch_size=8)
+    assert not hit and (tmp_path / f"{key}.pt").is_file()
+    assert [p.name for p in tmp_path.iterdir()] == [f"{key}.pt"]  # no temporary left
+    stats2, key2, hit2 = cached_warm_up(cached, tmp_path, FRAMES, (64, 64), 6.0, steps=2, seed=4, batch_size=8)
+    assert hit2 and key2 == key and stats2 == stats
+    assert all(torch.equal(v, cached.state_dict()[k]) for k, v in computed.state_dict().items())
+    _, other, _ = cached_warm_up(_tower(), tmp_path, FRAMES, (64, 64), 6.0, steps=2, seed=5, batch_size=8)
+    assert other != key  # another seed is another tower
+    (tmp_path / f"{key}.pt").write_bytes(b"not a checkpoint")
+    with pytest.warns(UserWarning, match="unreadable"):
+        _, _, hit3 = cached_warm_up(again, tmp_path, FRAMES, (64, 64), 6.0, steps=2, seed=4, batch_size=8)
+    assert not hit3
+    assert all(torch.equal(v, again.state_dict()[k]) for k, v in computed.state_dict().items())
