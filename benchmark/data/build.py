@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmark.data.format import (FORMAT_VERSION, LABEL_COLUMNS, PUSH_COLUMNS, dataset_checksum, package_versions,
-                                   read_shard_metadata, sha256_file, typed_table)
+                                   read_shard_metadata, sha256_file, table_content_digest, typed_table)
 from benchmark.errors import DatasetError
 from benchmark.files.atomic import atomic_folder, atomic_path, clean_stale_temporaries, write_bytes, write_json
 from benchmark.files.images import write_png
@@ -370,6 +370,7 @@ def gather(source: SceneSource, out: Path, config: BuildConfig, digest: str, met
         },
         "scene_ids": [m["scene_id"] for m in metas],  # the shards in checksum order (benchmark.data.verify)
         "table_sha256": table_sha256,
+        "table_content_sha256": table_content_digest(table),  # the same labels under any writer's version
         "checksum": checksum,
     }
     if hasattr(source, "report"):

@@ -74,6 +74,33 @@ def sha256_file(path: Path) -> str:
     return h.hexdigest()
 
 
+def table_content_digest(table) -> str:
+    """sha256 of what the push table *says*, independent of how it was written: the ``PUSH_COLUMNS`` in order,
+    each as little-endian int64 (integers, booleans), float64 (floats, the 18 velocities per row) or UTF-8
+    strings separated by 0x1f (missing: 0x00). The manifest's ``checksum`` hashes the files' bytes, which carry
+    the writer's version (parquet's ``created_by``, pandas' metadata, PNG and zip encoders), so the same labels
+    built with another pyarrow, pandas or OpenCV get another checksum but the same content digest."""
+    import numpy as np
+    import pandas as pd
+
+    h = hashlib.sha256()
+    for name in PUSH_COLUMNS:
+        column = table[name]
+        h.update(f"{name}\n".encode())
+        if name == "velocities":
+            values = np.asarray([np.asarray(v, dtype="<f8").reshape(-1) for v in column], dtype="<f8")
+        elif column.dtype.kind in "biu":
+            values = column.to_numpy().astype("<i8")
+        elif column.dtype.kind == "f":
+            values = column.to_numpy().astype("<f8")
+        else:
+            text = "\x1f".join("\x00" if pd.isna(v) else str(v) for v in column.tolist())
+            h.update(text.encode())
+            continue
+        h.update(np.ascontiguousarray(values).tobytes())
+    return h.hexdigest()
+
+
 def dataset_checksum(shard_files: list[tuple[str, dict[str, str]]], table_sha256: str) -> str:
     """The manifest's checksum: ``(scene_id, {file name: sha256})`` per shard in scene order, then the table."""
     h = hashlib.sha256()

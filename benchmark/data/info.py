@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from benchmark.data.format import LABEL_COLUMNS, labels_of, load_manifest, load_pushes
+from benchmark.data.format import LABEL_COLUMNS, labels_of, load_manifest, load_pushes, table_content_digest
 from benchmark.labels.directions import CLASS_NAMES, SEQUENCE_LENGTH, STOP
 
 
@@ -27,6 +27,8 @@ def dataset_info(path, verify: bool = True, full: bool = False) -> dict:
         "source": manifest["source"],
         "seed": manifest["seed"],
         "checksum": manifest["checksum"],
+        "content_digest": table_content_digest(table),  # of the table as read: comparable across library versions
+        "content_digest_recorded": manifest.get("table_content_sha256"),  # None: built before it was recorded
         "verified": "all files hashed" if verify and full else "verified" if verify else "not verified (--no-verify)",
         "counts": manifest["counts"],
         "no_motion_share": float(np.mean(first == STOP)) if len(table) else float("nan"),
@@ -46,6 +48,11 @@ def format_info(info: dict) -> str:
     lines = [
         f"dataset   {info['path']}  (source {info['source']}, seed {info['seed']}, checksum {info['checksum'][:12]}, "
         f"{info['verified']})",
+        f"content   {info['content_digest'][:12]} (the push table's content digest: the same labels give the same "
+        f"digest under any pyarrow / pandas version; "
+        + ("not recorded at build time)" if info.get("content_digest_recorded") is None else
+           "as recorded at build time)" if info["content_digest_recorded"] == info["content_digest"] else
+           f"MISMATCH: recorded {info['content_digest_recorded'][:12]})"),
         f"scenes    {c['scenes']}  by split {c.get('scenes_by_split', {})}",
         f"pushes    {c['pushes']}  by split {c.get('pushes_by_split', {})}",
         f"objects   {c.get('objects', 0)} in scenes, {c.get('pushable', 0)} pushable, "

@@ -431,6 +431,11 @@ def _warm_up_force_tower(model, config: RunConfig, src_hw, tracker, cache_dir: P
     if tower is None:
         raise ConfigError(f"force_warmup_steps={config.force_warmup_steps}: model {config.model!r} has no force "
                           "tower (a force_tower attribute reading the force image); set force_warmup_steps=0")
+    resolved = getattr(getattr(model, "config", None), "resolved_force_pretrained", None)
+    if resolved is not None and str(resolved()).lower() != "none":
+        raise ConfigError(f"force_warmup_steps={config.force_warmup_steps} starts the force tower from scratch, but "
+                          f"it is initialised from {resolved()!r}: set force_warmup_steps=0 (pretrained towers) "
+                          "or the force tower's init to none (model_kwargs.force_pretrained=none)")
     stats, key, cached = cached_warm_up(tower, cache_dir, np.unique(np.asarray(src_hw), axis=0), config.size,
                                         config.force_sigma_min_px, config.force_warmup_steps, config.seed)
     log(f"force tower warmed up: {config.force_warmup_steps} steps on synthetic force images "
