@@ -423,8 +423,6 @@ def _warm_up_force_tower(model, config: RunConfig, src_hw, tracker, cache_dir: P
     """``force_warmup_steps`` > 0: the force tower learns to read synthetic force images first
     (:mod:`benchmark.train.force_warmup`), or its cached result from ``cache_dir`` (``<runs>/force_warmup``);
     what it reached is logged as metrics of the run, its cache key as the tag ``forscene.force_warmup``."""
-    import numpy as np
-
     from benchmark.train.force_warmup import cached_warm_up
 
     tower = getattr(model, "force_tower", None)
