@@ -62,6 +62,8 @@ class RunConfig:
     class_weight_power: float = 1.0  # q_t = (1 / frequency) ** power; 1 is the paper's inverse frequency
     force_warmup_steps: int = 0  # before training: N steps teaching the force tower to read synthetic force
     #    images (benchmark.train.force_warmup; an init, no dataset labels); 0: none (the paper's recipe)
+    ema_decay: float = 0.0  # > 0: validate, select and test an exponential moving average of the weights,
+    #    updated after every optimiser step with this decay (0.995: about the last 200 steps); 0: the raw weights
     # -- schedule of evaluation and checkpoints
     model_selection: bool = True  # test the checkpoint of best val exact; false: the last weights, no validation
     val_every_n_epochs: int = 1  # validate (and keep the best checkpoint by val exact) every N epochs
@@ -366,6 +368,8 @@ def check_config(config: RunConfig) -> None:
         raise ConfigError(f"class_weight_power must be >= 0, got {config.class_weight_power}")
     if config.force_warmup_steps < 0:
         raise ConfigError(f"force_warmup_steps must be >= 0 (0: no warm-up), got {config.force_warmup_steps}")
+    if not 0.0 <= config.ema_decay < 1.0:
+        raise ConfigError(f"ema_decay must be in [0, 1) (0: no weight average), got {config.ema_decay}")
     if config.depth not in ("sensor", "predicted"):
         raise ConfigError(f"depth must be 'sensor' (the dataset's depth) or 'predicted' (a depth run's, see "
                           f"`forscene-bench depth train`), got {config.depth!r}")

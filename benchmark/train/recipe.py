@@ -94,12 +94,25 @@ class SequenceRecipe(pl.LightningModule):
         self.test_metrics: dict[str, float] = {}
         if config.channels_last:
             self.model = self.model.to(memory_format=torch.channels_last)
+        self.ema = None  # config.ema_decay > 0: the weight average that validation, checkpoints' tests and predict use
+        if config.ema_decay > 0:
+            from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
+
+            self.ema = AveragedModel(self.model, multi_avg_fn=get_ema_multi_avg_fn(config.ema_decay), use_buffers=True)
+            self.ema.requires_grad_(False)  # not a parameter of the optimiser (configure_optimizers) nor of DDP
 
     def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """The training network's output; in evaluation (``not self.training``) the weight average's where there is
+        one (``ema_decay``)."""
         if self.config.channels_last:
             batch = {k: (v.contiguous(memory_format=torch.channels_last) if v.ndim == 4 else v)
                      for k, v in batch.items()}
-        return self.model(batch)  # (B, T, C) logits, or the model's own output (see output_loss)
+        net = self.ema.module if self.ema is not None and not self.training else self.model
+        return net(batch)  # (B, T, C) logits, or the model's own output (see output_loss)
+
+    def on_train_batch_end(self, outputs, batch, batch_idx) -> None:
+        if self.ema is not None:  # after the optimiser step (automatic optimisation)
+            self.ema.update_parameters(self.model)
 
     def _logits(self, output: torch.Tensor) -> torch.Tensor:
         """The sequence logits in ``output``: the model's ``sequence_logits(output)`` if it has one (a model with
@@ -180,9 +193,10 @@ class SequenceRecipe(pl.LightningModule):
     def configure_optimizers(self):
         c = self.config
         if c.optimizer == "sgd":
-            opt = torch.optim.SGD(self.parameters(), lr=c.lr, momentum=c.momentum, weight_decay=c.weight_decay)
+            opt = torch.optim.SGD(self.model.parameters(), lr=c.lr, momentum=c.momentum, weight_decay=c.weight_decay)
         else:
-            opt = torch.optim.AdamW(self.parameters(), lr=c.lr, betas=(c.momentum, 0.999), weight_decay=c.weight_decay)
+            opt = torch.optim.AdamW(self.model.parameters(), lr=c.lr, betas=(c.momentum, 0.999),
+                                    weight_decay=c.weight_decay)
         ratio, steps = c.lr_final / c.lr, max(1, c.max_steps)
         sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: ratio ** (min(s, steps) / steps))
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step", "frequency": 1}}
@@ -342,7 +356,8 @@ def load_checkpoint(path) -> tuple[torch.nn.Module, RunConfig]:
         raise CheckpointError(f"{path}: not a checkpoint written by `forscene-bench run` (no config in it)")
     config = RunConfig.from_dict(hp["config"], f"{path}: config")
     model = build_model(config, pretrained="none")  # the weights come from the checkpoint
-    state = {k[len("model."):]: v for k, v in ckpt["state_dict"].items() if k.startswith("model.")}
+    prefix = "ema.module." if config.ema_decay > 0 else "model."  # a weight-averaged run is tested on its average
+    state = {k[len(prefix):]: v for k, v in ckpt["state_dict"].items() if k.startswith(prefix)}
     try:
         model.load_state_dict(state)
     except RuntimeError as e:
