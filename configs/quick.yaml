@@ -42,6 +42,16 @@ defaults:
     hidden: 256
     input_init_std: 0.02
 models:
+  "alexnet*": &paper_four  # the paper's four CNN-RNNs (alexnet, alexnet_depth, resnet, resnet_depth; not regression_*):
+    # * force_warmup_steps 600: the from-scratch AlexNet force tower first learns to read synthetic force images
+    #   (benchmark/train/force_warmup.py; no dataset push): alexnet_depth test exact 35.9 +- 1.0 -> 37.9 +- 0.8;
+    # * eval_mirror: validation, test and predict take the mean of the softmaxes of the push and of its mirror image
+    #   (the physics is symmetric, the training already sees mirrored pushes): on the 16 finished runs of the four
+    #   without it, +1.9 test exact on average, +1.0 to +6.1 on 15 of them (leaderboards/probes/mirror_probe.py).
+    #   The README's "Floors and ceilings" has the three-seed table of the four with both
+    force_warmup_steps: 600
+    eval_mirror: true
+  "resnet*": *paper_four
   "cropforce*":  # beyond the paper (baselines/feedback_net.py): 0.5-1.0M parameters from scratch learn faster at
     # lr 1e-3 -> 1e-4 (seed 0 / 1 val exact 37.3 / 38.9, test 41.0 / 41.0) than at 3e-4 (37.7 / -, 40.0 / -) or
     # with 3,000 steps at 3e-4 (37.7 / 37.3, 41.1 / 39.0); model_kwargs fc_width and input_init_std are unused.

@@ -192,10 +192,10 @@ def cmd_predict(args) -> int:
     from benchmark.errors import QueryError
     from benchmark.eval.figures import Sample, draw_prediction
     from benchmark.files.images import read_depth, read_rgb
-    from benchmark.inputs.batch import make_model_inputs, query_batch, raw_batch
+    from benchmark.inputs.batch import make_model_inputs, mirrored_model_inputs, query_batch, raw_batch
     from benchmark.inputs.cache import resize_rgb
     from benchmark.labels.directions import describe
-    from benchmark.train.recipe import load_predictor, needs_depth
+    from benchmark.train.recipe import load_predictor, needs_depth, predict_labels
 
     box = _parse_box(args.box)
     u, v = parse_vector(args.point, 2, "--point")
@@ -235,7 +235,12 @@ def cmd_predict(args) -> int:
         raw = query_batch(rgb, box, (int(u), int(v)), args.azimuth, impulse, config.size,
                           depth=depth if use_depth else None)  # resized as the input cache does
     with torch.no_grad():
-        labels = model.predict(make_model_inputs(raw, use_depth, config.force_sigma_min_px))[0].numpy()
+        inputs = make_model_inputs(raw, use_depth, config.force_sigma_min_px)
+        if config.eval_mirror and isinstance(model, torch.nn.Module):  # a network tested with its mirror average
+            mirrored = mirrored_model_inputs(raw, use_depth, config.force_sigma_min_px)
+            labels = predict_labels(model(inputs), model(mirrored))[0].numpy()
+        else:
+            labels = model.predict(inputs)[0].numpy()
     names = describe(labels)
     print(f"model {model_name} ({args.checkpoint}); force azimuth {args.azimuth:g} deg, |J| {impulse:.3g} N s "
           f"at ({int(u)}, {int(v)})")

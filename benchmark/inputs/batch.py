@@ -117,6 +117,17 @@ def mirror_(batch: dict[str, torch.Tensor], flip: torch.Tensor) -> None:
         batch["velocities"][flip, :, 0] = -batch["velocities"][flip, :, 0]  # (F, 6) x components
 
 
+def mirrored_model_inputs(raw: dict[str, torch.Tensor], depth: bool, force_sigma_min_px: float = 0.0
+                          ) -> dict[str, torch.Tensor]:
+    """The model inputs (``image``, ``force_image``, ``force_vector``) of every push of the raw batch ``raw`` seen in
+    a mirror (:func:`mirror_` on a copy; ``raw`` is left as it is): what ``eval_mirror`` evaluates beside the push."""
+    keys = ("rgb", "depth", "box", "impact", "azimuth", "impulse", "src_hw")
+    flipped = {k: raw[k].clone() for k in keys if k in raw}
+    mirror_(flipped, torch.ones(len(flipped["rgb"]), dtype=torch.bool, device=flipped["rgb"].device))
+    out = make_model_inputs(flipped, depth, force_sigma_min_px)
+    return {k: out[k] for k in ("image", "force_image", "force_vector")}
+
+
 # ------------------------------------------------------------------------------------ batch -> model input
 
 

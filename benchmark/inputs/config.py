@@ -3,7 +3,7 @@
 :class:`InputConfig` is read by :class:`benchmark.inputs.datamodule.ForSceneDataModule` and held, as the
 ``input`` field, by the run config (:class:`benchmark.train.config.RunConfig`), whose flat keys
 ``input_size``, ``batch_size``, ``eval_batch_size``, ``num_workers``, ``force_sigma_min_px``, ``hflip``,
-``train_splits``, ``held_out``, ``depth`` (the field ``depth_source``), ``depth_model`` and ``seed`` are these
+``eval_mirror``, ``train_splits``, ``held_out``, ``depth`` (the field ``depth_source``), ``depth_model`` and ``seed`` are these
 fields (``FLAT_KEYS``).
 """
 
@@ -21,6 +21,8 @@ class InputConfig:
     num_workers: int = 0  # loader processes; 0: in the training process (memmap reads are cheap)
     force_sigma_min_px: float = 0.0  # widen the force blob to at least this sigma in input px (0: never)
     hflip: bool = False  # mirror a random half of each training batch (see inputs.batch.mirror_); paper: none
+    eval_mirror: bool = False  # validation / test / predict batches also carry their mirror image ("mirrored"),
+    #    and the recipe decodes the mean of the two softmaxes (the mirror's classes mapped back); paper: none
     train_splits: list = field(default_factory=lambda: ["train"])  # the splits trained on (paper: train + val)
     train_limit: int | None = None  # use only the first N training pushes (overfitting tests)
     held_out: str | None = None  # a category left out of training and validation (the paper's Table 2); None: none
@@ -32,7 +34,7 @@ class InputConfig:
 # run-config key -> InputConfig field (the run config's flat names, kept for profiles, --set and MLflow params)
 FLAT_KEYS = {"input_size": "size", "batch_size": "batch_size", "eval_batch_size": "eval_batch_size",
              "num_workers": "num_workers", "force_sigma_min_px": "force_sigma_min_px", "hflip": "hflip",
-             "train_splits": "train_splits", "held_out": "held_out", "depth": "depth_source",
+             "eval_mirror": "eval_mirror", "train_splits": "train_splits", "held_out": "held_out", "depth": "depth_source",
              "depth_model": "depth_model"}
 
 

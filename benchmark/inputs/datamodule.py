@@ -38,6 +38,7 @@ from benchmark.inputs.batch import (  # noqa: F401  (re-exported: the names a mo
     IMAGENET_STD,
     MIRRORED_CLASS,
     make_model_inputs,
+    mirrored_model_inputs,
     mirror_,
     raw_batch,
 )
@@ -317,4 +318,8 @@ class ForSceneDataModule(pl.LightningDataModule):
         return self.test_dataloader()
 
     def on_after_batch_transfer(self, batch, dataloader_idx: int):
-        return make_model_inputs(batch, self.config.depth, self.config.force_sigma_min_px)  # on device, whole batch
+        out = make_model_inputs(batch, self.config.depth, self.config.force_sigma_min_px)  # on device, whole batch
+        trainer = self._trainer_or_none()
+        if self.config.eval_mirror and not (trainer is not None and trainer.training):  # validation, test, predict
+            out["mirrored"] = mirrored_model_inputs(batch, self.config.depth, self.config.force_sigma_min_px)
+        return out

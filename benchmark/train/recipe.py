@@ -64,11 +64,21 @@ def weighted_sequence_loss(logits: torch.Tensor, labels: torch.Tensor, weights: 
     return (q * nll).mean()
 
 
-def predict_labels(logits: torch.Tensor) -> torch.Tensor:
-    """Greedy decoding: argmax per step, every step after the first stop is stop. (B, T) int64."""
+def predict_labels(logits: torch.Tensor, mirrored: torch.Tensor | None = None) -> torch.Tensor:
+    """Greedy decoding: argmax per step, every step after the first stop is stop. (B, T) int64.
+
+    ``mirrored`` (B, T, C): the logits of the same pushes seen in a mirror (``eval_mirror``); the argmax is then
+    of the mean of the two softmaxes, the mirror's classes mapped back (``inputs.batch.MIRRORED_CLASS``, its own
+    inverse: the mirror's "left" is the push's "right")."""
     from benchmark.labels.directions import terminate
 
-    return terminate(logits.argmax(dim=-1))
+    if mirrored is None:
+        return terminate(logits.argmax(dim=-1))
+    from benchmark.inputs.batch import MIRRORED_CLASS
+
+    back = torch.as_tensor(MIRRORED_CLASS, device=logits.device)
+    probs = logits.float().softmax(dim=-1) + mirrored.float().softmax(dim=-1)[..., back]
+    return terminate(probs.argmax(dim=-1))
 
 
 class SequenceRecipe(pl.LightningModule):
@@ -100,6 +110,9 @@ class SequenceRecipe(pl.LightningModule):
 
             self.ema = AveragedModel(self.model, multi_avg_fn=get_ema_multi_avg_fn(config.ema_decay), use_buffers=True)
             self.ema.requires_grad_(False)  # not a parameter of the optimiser (configure_optimizers) nor of DDP
+        if config.eval_mirror and hasattr(self.model, "decode_output"):
+            raise ConfigError(f"eval_mirror: model {config.model!r} decodes its own output (not sequence logits), "
+                              "so there is no mirror average to take; set eval_mirror=false")
 
     def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """The training network's output; in evaluation (``not self.training``) the weight average's where there is
@@ -129,11 +142,16 @@ class SequenceRecipe(pl.LightningModule):
             loss = loss + self.model.auxiliary_loss(output, batch)
         return loss
 
-    def decode(self, output: torch.Tensor) -> torch.Tensor:
-        """(B, T) int64 labels: the model's ``decode_output(output)`` if it has one, else greedy argmax."""
+    def decode(self, output: torch.Tensor, mirrored: torch.Tensor | None = None) -> torch.Tensor:
+        """(B, T) int64 labels: the model's ``decode_output(output)`` if it has one, else greedy argmax (of the
+        mean with the mirror image's softmax when ``mirrored``, the model's output on ``batch["mirrored"]``)."""
         if hasattr(self.model, "decode_output"):
             return self.model.decode_output(output)
-        return predict_labels(self._logits(output))
+        return predict_labels(self._logits(output), None if mirrored is None else self._logits(mirrored))
+
+    def _decode_batch(self, batch, output: torch.Tensor) -> torch.Tensor:
+        """The decoded labels of an evaluation batch whose ``output`` is computed (eval_mirror: its mirror's too)."""
+        return self.decode(output, self(batch["mirrored"]) if "mirrored" in batch else None)
 
     def training_step(self, batch, batch_idx):
         loss = self.output_loss(self(batch), batch)
@@ -145,7 +163,7 @@ class SequenceRecipe(pl.LightningModule):
         output = self(batch)
         loss = self.output_loss(output, batch)
         self.log(f"{stage}/loss", loss, on_step=False, on_epoch=True, batch_size=len(batch["labels"]), sync_dist=True)
-        self._outputs[stage].append((batch["row"], self.decode(output), batch["labels"]))
+        self._outputs[stage].append((batch["row"], self._decode_batch(batch, output), batch["labels"]))
 
     def validation_step(self, batch, batch_idx):
         self._eval_step(batch, "val")
@@ -155,7 +173,7 @@ class SequenceRecipe(pl.LightningModule):
 
     def predict_step(self, batch, batch_idx, dataloader_idx: int = 0) -> dict[str, torch.Tensor]:
         """Decoded labels of one batch: ``{"row": (B,) rows of the split, "pred": (B, 6) int64}`` on the CPU."""
-        return {"row": batch["row"].cpu(), "pred": self.decode(self(batch)).cpu()}
+        return {"row": batch["row"].cpu(), "pred": self._decode_batch(batch, self(batch)).cpu()}
 
     def _gather(self, stage: str) -> tuple[torch.Tensor, torch.Tensor]:
         """(predictions, labels) of the stage over every process, one per split row, in row order (CPU)."""
