@@ -46,9 +46,10 @@ models:
     # * force_warmup_steps 600: the from-scratch AlexNet force tower first learns to read synthetic force images
     #   (benchmark/train/force_warmup.py; no dataset push): alexnet_depth test exact 35.9 +- 1.0 -> 37.9 +- 0.8;
     # * eval_mirror: validation, test and predict take the mean of the softmaxes of the push and of its mirror image
-    #   (the physics is symmetric, the training already sees mirrored pushes): on the 16 finished runs of the four
-    #   without it, +1.9 test exact on average, +1.0 to +6.1 on 15 of them (leaderboards/probes/mirror_probe.py).
-    #   The README's "Floors and ceilings" has the three-seed table of the four with both
+    #   (the physics is symmetric, the training already sees mirrored pushes): on the best checkpoints of 17 finished
+    #   runs of the four without it, +1.8 test exact on average, up on 16 (-0.2 to +6.1; leaderboards/probes/mirror_probe.py).
+    #   With both, seeds 0-2 (README "Floors and ceilings"): alexnet_depth 39.1 +- 1.1, resnet 38.7 +- 1.3,
+    #   resnet_depth 37.6 +- 1.5, alexnet 36.4 +- 2.5 test exact against force_direction's 35.3
     force_warmup_steps: 600
     eval_mirror: true
   "resnet*": *paper_four
