@@ -49,9 +49,15 @@ models:
     #   (the physics is symmetric, the training already sees mirrored pushes): on the best checkpoints of 17 finished
     #   runs of the four without it, +1.8 test exact on average, up on 16 (-0.2 to +6.1; leaderboards/probes/mirror_probe.py).
     #   With both, seeds 0-2 (README "Floors and ceilings"): alexnet_depth 39.1 +- 1.1, resnet 38.7 +- 1.3,
-    #   resnet_depth 37.6 +- 1.5, alexnet 36.4 +- 2.5 test exact against force_direction's 35.3
+    #   resnet_depth 37.6 +- 1.5, alexnet 36.4 +- 2.5 test exact against force_direction's 35.3;
+    # * model_selection false: train on train for max_steps and test the last weights, as the paper's protocol
+    #   does (no validation runs). Picking the best of five validations on the 864 val pushes (binomial sd of
+    #   val exact ~1.6 points, more than the checkpoints differ by after step ~600) picked noise: on the 13 runs of
+    #   the four with both settings above, the last weights tested +0.9 above the selected ones on average, up on 8,
+    #   alexnet 36.4 +- 2.5 -> 38.5 +- 1.3 (leaderboards/probes/selection_probe.py; README "What else was tried")
     force_warmup_steps: 600
     eval_mirror: true
+    model_selection: false
   "resnet*": *paper_four
   "cropforce*":  # beyond the paper (baselines/feedback_net.py): 0.5-1.0M parameters from scratch learn faster at
     # lr 1e-3 -> 1e-4 (seed 0 / 1 val exact 37.3 / 38.9, test 41.0 / 41.0) than at 3e-4 (37.7 / -, 40.0 / -) or

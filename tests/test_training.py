@@ -46,6 +46,16 @@ def test_quick_profile_is_the_cpu_default():
     assert c.model_kwargs  # a narrowed network (documented in configs/quick.yaml)
 
 
+@pytest.mark.parametrize("model", ["alexnet", "alexnet_depth", "resnet", "resnet_depth"])
+def test_quick_profile_tests_the_last_weights_of_the_papers_four(model):
+    """README "Floors and ceilings": the four train on train for a fixed number of steps and test their last
+    weights (no selection on the 864 validation pushes); the other networks keep model selection."""
+    c = resolve_config(model)
+    assert c.model_selection is False and c.train_splits == ["train"]
+    assert build_trainer(c, None, progress=False).limit_val_batches == 0
+    assert resolve_config("cropforce_depth").model_selection is True
+
+
 @pytest.mark.parametrize("model, size, batch, steps", [("alexnet", 227, 128, 15000), ("alexnet_depth", 227, 128, 15000),
                                                        ("resnet", 224, 96, 35000), ("resnet_depth", 224, 96, 35000)])
 def test_paper_profile_is_the_papers_recipe(model, size, batch, steps):
@@ -58,7 +68,7 @@ def test_paper_profile_is_the_papers_recipe(model, size, batch, steps):
 
 def test_val_cannot_both_train_and_select(tiny_dataset):
     with pytest.raises(ConfigError, match="cannot select the model"):
-        resolve_config("alexnet", "quick", sets=["train_splits=[train, val]"])
+        resolve_config("alexnet", "quick", sets=["train_splits=[train, val]", "model_selection=true"])
     with pytest.raises(ConfigError, match="test split"):
         resolve_config("alexnet", "paper", sets=["train_splits=[train, test]"])
     with pytest.raises(ConfigError, match="list of distinct splits"):

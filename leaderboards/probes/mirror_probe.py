@@ -25,9 +25,10 @@ from benchmark.inputs.datamodule import ForSceneDataModule
 from benchmark.train.recipe import load_checkpoint, needs_depth, predict_labels
 
 
-def test_exact(run_dir: Path) -> tuple[float, float]:
-    """(plain, mirror-averaged) test exact, %, of a run's best checkpoint on its dataset's test split."""
-    model, config = load_checkpoint(run_dir / "checkpoints" / "best.ckpt")
+def test_exact(run_dir: Path, checkpoint: str = "best.ckpt") -> tuple[float, float]:
+    """(plain, mirror-averaged) test exact, %, of a run's checkpoint (``checkpoints/<checkpoint>``, by default the
+    one the run tested) on its dataset's test split."""
+    model, config = load_checkpoint(run_dir / "checkpoints" / checkpoint)
     dm = ForSceneDataModule(config.data or "data/forscene-procedural",
                             replace(config.input, depth=needs_depth(config.model)))
     dm.setup("fit")
