@@ -462,6 +462,46 @@ def zoo_display(df):
     return pd.DataFrame(rows)
 
 
+def floor_margins(records: list[Record], floor: str = "force_direction"):
+    """Issue 8's bar, per network method: does it beat the rule ``floor`` on test exact by more than its seed spread?
+
+    One row per method of kind ``network`` (all-seen runs, the newest per seed): ``runs``, the per-seed test
+    exact (%, in seed order), their mean and std (ddof 1), the floor's mean over its runs, ``margin`` = mean -
+    floor and ``clears`` = margin > std (False with one run: no spread to beat). Empty if the floor has no run."""
+    import pandas as pd
+
+    current = [r for r in newest_per_seed(records) if r.held_out is None]
+    floor_exact = [100.0 * r.metrics["exact"] for r in current if r.model == floor and r.kind != "network"]
+    if not floor_exact:
+        return pd.DataFrame()
+    floor_mean = float(np.mean(floor_exact))
+    by_method: dict[tuple, list[Record]] = {}
+    for r in current:
+        if r.kind == "network":
+            by_method.setdefault(r.key, []).append(r)
+    rows = []
+    for runs in by_method.values():
+        runs = sorted(runs, key=lambda r: int(r.seed) if str(r.seed).lstrip("-").isdigit() else 0)
+        exact = [100.0 * r.metrics["exact"] for r in runs]
+        mean, std = mean_std(exact)
+        margin = mean - floor_mean
+        rows.append({"method": runs[0].label, "runs": len(runs), "seeds": ",".join(r.seed for r in runs),
+                     "exact_by_seed": exact, "exact_mean": mean, "exact_std": std, "floor": floor,
+                     "floor_mean": floor_mean, "margin": margin,
+                     "clears": bool(len(runs) > 1 and margin > std)})
+    return pd.DataFrame(rows).sort_values(["margin", "method"], ascending=[False, True]).reset_index(drop=True)
+
+
+def floor_margins_display(df):
+    """:func:`floor_margins` as printed: strings."""
+    import pandas as pd
+
+    return pd.DataFrame([{
+        "method": r["method"], "seeds": r["seeds"], "test exact by seed": " / ".join(f"{v:.1f}" for v in r["exact_by_seed"]),
+        "mean ± std": fmt(r["exact_mean"], r["exact_std"]), f"Δ to `{r['floor']}` ({r['floor_mean']:.2f})": f"{r['margin']:+.2f}",
+        "Δ > std": "yes" if r["clears"] else "**no**"} for _, r in df.iterrows()])
+
+
 def held_out_display(df):
     import pandas as pd
 

@@ -31,10 +31,13 @@ def main(argv=None) -> int:
     p.add_argument("--run", action="store_true", help="run the missing (model, seed) pairs first")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="overrides for the runs")
     p.add_argument("--out", default=None, help="also write the table as Markdown here")
+    p.add_argument("--floor", default="force_direction",
+                   help="rule whose mean test exact each network must beat by more than its seed spread ('' : no check)")
     args = p.parse_args(argv)
 
     from benchmark.data.format import load_manifest
-    from benchmark.leaderboard import build, collect, load_reference, markdown_table, zoo_display
+    from benchmark.leaderboard import (build, collect, floor_margins, floor_margins_display, load_reference,
+                                       markdown_table, zoo_display)
     from benchmark.sweep import grid_configs, run_sweep
     from benchmark.tracking import resolve_tracking_uri
 
@@ -50,6 +53,11 @@ def main(argv=None) -> int:
     groups = build(records, load_reference())
     print(f"dataset {args.data} (checksum {checksum[:12]}), test %, mean ± std over seeds {args.seeds}")
     text = markdown_table(zoo_display(groups[0].zoo)) if groups else "no finished runs of these models on this dataset"
+    if args.floor and groups:
+        margins = floor_margins(records, args.floor)
+        if len(margins):
+            text += (f"\n\nEach network against `{args.floor}` (mean test exact over its runs): does it beat it by "
+                     f"more than its seed spread (std)?\n\n" + markdown_table(floor_margins_display(margins)))
     print(text)
     if args.out:
         from benchmark.files.atomic import write_text

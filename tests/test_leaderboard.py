@@ -274,3 +274,27 @@ def test_nearest_neighbour_seeds_are_one_method_whatever_feature_run_they_read()
     seed1 = key(features_from="runs/bbb/checkpoints/best.ckpt", features_run="bbb")
     assert seed0 == seed1 and seed0[1] == "nearest_neighbour_resnet"
     assert key(features_run="aaa", k="3")[0] != seed0[0]
+
+
+def test_floor_margins_on_hand_computed_cases():
+    """Issue 8's bar: mean - floor > std over seeds, the newest run per seed, no verdict from one run."""
+    from benchmark.leaderboard import Record, floor_margins
+
+    def rec(model, seed, exact, kind="network", start=1):
+        return Record(run_id=f"{model}-{seed}-{start}", model=model, seed=str(seed), checksum="c", format_version="3",
+                      source="procedural", kind=kind, key=(model,), label=model, held_out=None,
+                      metrics={"exact": exact}, held_metrics={}, params={}, start_time=start, artifact_uri="")
+
+    records = [rec("force_direction", s, 0.35, kind="floor") for s in (0, 1, 2)]
+    records += [rec("a", 0, 0.10, start=0), rec("a", 0, 0.38), rec("a", 1, 0.40), rec("a", 2, 0.39)]  # 39 +- 1
+    records += [rec("b", 2, 0.38), rec("b", 0, 0.36), rec("b", 1, 0.34)]  # 36 +- 2
+    records += [rec("c", 0, 0.50)]
+    df = floor_margins(records).set_index("method")
+    assert df.loc["a", "exact_by_seed"] == pytest.approx([38.0, 40.0, 39.0])  # the older seed-0 run is not read
+    assert (df.loc["a", "exact_mean"], df.loc["a", "exact_std"], df.loc["a", "margin"]) == pytest.approx((39.0, 1.0, 4.0))
+    assert bool(df.loc["a", "clears"])
+    assert df.loc["b", "exact_by_seed"] == pytest.approx([36.0, 34.0, 38.0])  # in seed order
+    assert (df.loc["b", "exact_std"], df.loc["b", "margin"]) == pytest.approx((2.0, 1.0)) and not df.loc["b", "clears"]
+    assert df.loc["c", "margin"] == pytest.approx(15.0) and not df.loc["c", "clears"]  # one run: no spread to beat
+    assert list(df.index) == ["c", "a", "b"] and "force_direction" not in df.index
+    assert floor_margins(records, floor="most_frequent").empty
