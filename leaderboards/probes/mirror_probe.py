@@ -44,10 +44,14 @@ def test_exact(run_dir: Path, checkpoint: str = "best.ckpt") -> tuple[float, flo
     return tuple(100.0 * float(evaluate(labels, torch.cat(p).numpy())["exact"]) for p in (plain, mirrored))
 
 
-def main() -> None:
+def probe_runs(description: str, compare) -> None:
+    """The command line both probes share: ``RUN_ID ... [--tracking-uri URI] [--runs-dir runs]``. For each run,
+    ``compare(client, run, run_dir)`` gives (the figure the run logged as ``test/exact``, recomputed; the probe's figure;
+    the text between them); one line per run (a recomputed figure unequal to the logged one is flagged), then the
+    mean change."""
     from mlflow.tracking import MlflowClient
 
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=description)
     ap.add_argument("run_ids", nargs="+")
     ap.add_argument("--tracking-uri", default="sqlite:///runs/mlflow.db")
     ap.add_argument("--runs-dir", default="runs")
@@ -58,15 +62,20 @@ def main() -> None:
     for run_id in args.run_ids:
         run = client.get_run(run_id)
         p, logged = run.data.params, run.data.metrics.get("test/exact")
-        plain, mirror = test_exact(Path(args.runs_dir) / run_id)
-        check = "" if logged is not None and abs(100 * logged - plain) < 1e-6 else f"  (logged {logged}: MISMATCH)"
-        gains.append(mirror - plain)
-        print(f"{run_id}  {p.get('model'):14s} seed {p.get('seed')}  warm-up {p.get('force_warmup_steps', '0'):>4s}"
-              f"  test exact {plain:5.2f} -> mirror {mirror:5.2f} ({mirror - plain:+.2f}){check}", flush=True)
+        before, after, text = compare(client, run, Path(args.runs_dir) / run_id)
+        check = "" if logged is not None and abs(100 * logged - before) < 1e-6 else f"  (logged {logged}: MISMATCH)"
+        gains.append(after - before)
+        print(f"{run_id}  {p.get('model'):14s} seed {p.get('seed')}  {text} ({after - before:+.2f}){check}", flush=True)
     g = np.array(gains)
     print(f"{len(g)} runs: mean change {g.mean():+.2f}, {int((g > 0).sum())} up, {int((g < 0).sum())} down, "
           f"range {g.min():+.2f} .. {g.max():+.2f}")
 
 
+def _mirror_change(client, run, run_dir: Path) -> tuple[float, float, str]:
+    plain, mirror = test_exact(run_dir)
+    warm_up = run.data.params.get("force_warmup_steps", "0")
+    return plain, mirror, f"warm-up {warm_up:>4s}  test exact {plain:5.2f} -> mirror {mirror:5.2f}"
+
+
 if __name__ == "__main__":
-    main()
+    probe_runs(__doc__.splitlines()[0], _mirror_change)
