@@ -58,7 +58,14 @@ models:
     force_warmup_steps: 600
     eval_mirror: true
     model_selection: false
-  "resnet*": *paper_four
+  "resnet*":  # the paper_four settings above, plus two for the 10-minute budget on 2 CPU cores (ResNet-18 costs
+    # ~3x AlexNet's step here: at 1,200 steps resnet_depth took 1,018 s alone on a slow day, 595 s on a fast one):
+    # * fused_optimizer: the fused AdamW kernel, the same update in one pass (100-step resnet_depth run 85 -> 73 s);
+    # * max_steps 700 with the same lr 3e-4 -> 1e-4 decay over the shorter schedule. Measured in README
+    #   "Floors and ceilings" (seeds 0-2 and the time of one run alone on 2 threads).
+    <<: *paper_four
+    fused_optimizer: true
+    max_steps: 700
   "cropforce*":  # beyond the paper (baselines/feedback_net.py): 0.5-1.0M parameters from scratch learn faster at
     # lr 1e-3 -> 1e-4 (seed 0 / 1 val exact 37.3 / 38.9, test 41.0 / 41.0) than at 3e-4 (37.7 / -, 40.0 / -) or
     # with 3,000 steps at 3e-4 (37.7 / 37.3, 41.1 / 39.0); model_kwargs fc_width and input_init_std are unused.

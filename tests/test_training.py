@@ -56,6 +56,16 @@ def test_quick_profile_tests_the_last_weights_of_the_papers_four(model):
     assert resolve_config("cropforce_depth").model_selection is True
 
 
+def test_quick_profile_gives_the_resnets_a_shorter_fused_schedule():
+    """configs/quick.yaml: for the 10-minute budget the ResNets take 700 fused AdamW steps, the AlexNets 1,200
+    unfused ones (the runs of README "Floors and ceilings"); warm-up, mirror and protocol are the same."""
+    alex, res = resolve_config("alexnet_depth"), resolve_config("resnet_depth")
+    assert (res.max_steps, res.fused_optimizer) == (700, True) and resolve_config("resnet").max_steps == 700
+    assert (alex.max_steps, alex.fused_optimizer) == (1200, False)
+    for key in ("force_warmup_steps", "eval_mirror", "model_selection", "lr", "lr_final", "batch_size"):
+        assert getattr(res, key) == getattr(alex, key), key
+
+
 @pytest.mark.parametrize("model, size, batch, steps", [("alexnet", 227, 128, 15000), ("alexnet_depth", 227, 128, 15000),
                                                        ("resnet", 224, 96, 35000), ("resnet_depth", 224, 96, 35000)])
 def test_paper_profile_is_the_papers_recipe(model, size, batch, steps):
@@ -145,6 +155,29 @@ def test_learning_rate_goes_from_lr_to_lr_final():
     assert lrs[0] == pytest.approx(1e-2) and lrs[100] == pytest.approx(1e-4) and lrs[50] == pytest.approx(1e-3)
     assert all(a > b for a, b in zip(lrs, lrs[1:]))
     assert isinstance(opt["optimizer"], torch.optim.SGD) and opt["optimizer"].defaults["momentum"] == 0.9
+
+
+@pytest.mark.parametrize("optimizer", ["adamw", "sgd"])
+def test_fused_optimizer_takes_the_same_steps_to_rounding(optimizer):
+    """fused_optimizer=true (the quick profile's ResNets, for speed) is torch's fused kernel of the same update:
+    after 5 steps on the same gradients the weights agree with the unfused optimiser's to float rounding."""
+    weights = {}
+    for fused in (False, True):
+        torch.manual_seed(0)
+        c = tiny_config("alexnet", optimizer=optimizer, lr=1e-3, lr_final=1e-4, max_steps=5, fused_optimizer=fused)
+        recipe = make_recipe(c, np.ones((SEQUENCE_LENGTH, NUM_CLASSES)))
+        opt = recipe.configure_optimizers()["optimizer"]
+        assert opt.defaults["fused"] is (True if fused else None)
+        params = [p for p in recipe.parameters() if p.requires_grad]
+        start = torch.cat([p.detach().flatten() for p in params])
+        g = torch.Generator().manual_seed(1)
+        for _ in range(5):
+            for p in params:
+                p.grad = torch.randn(p.shape, generator=g)
+            opt.step()
+        weights[fused] = torch.cat([p.detach().flatten() for p in params])
+        assert (weights[fused] - start).abs().max() > 1e-4  # the steps moved the weights
+    torch.testing.assert_close(weights[True], weights[False], rtol=1e-5, atol=1e-6)
 
 
 # ------------------------------------------------------------------------------- every registered model

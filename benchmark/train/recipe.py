@@ -211,10 +211,11 @@ class SequenceRecipe(pl.LightningModule):
     def configure_optimizers(self):
         c = self.config
         if c.optimizer == "sgd":
-            opt = torch.optim.SGD(self.model.parameters(), lr=c.lr, momentum=c.momentum, weight_decay=c.weight_decay)
+            opt = torch.optim.SGD(self.model.parameters(), lr=c.lr, momentum=c.momentum, weight_decay=c.weight_decay,
+                                  fused=c.fused_optimizer or None)
         else:
             opt = torch.optim.AdamW(self.model.parameters(), lr=c.lr, betas=(c.momentum, 0.999),
-                                    weight_decay=c.weight_decay)
+                                    weight_decay=c.weight_decay, fused=c.fused_optimizer or None)
         ratio, steps = c.lr_final / c.lr, max(1, c.max_steps)
         sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: ratio ** (min(s, steps) / steps))
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step", "frequency": 1}}
