@@ -55,17 +55,20 @@ models:
     #   val exact ~1.6 points, more than the checkpoints differ by after step ~600) picked noise: on the 13 runs of
     #   the four with both settings above, the last weights tested +0.9 above the selected ones on average, up on 8,
     #   alexnet 36.4 +- 2.5 -> 38.5 +- 1.3 (leaderboards/probes/selection_probe.py; README "What else was tried")
+    # * fused_optimizer: torch's fused AdamW kernel, the same update in one pass over the weights (to float rounding,
+    #   tests/test_training.py): per step on synthetic batches, 2 threads, alexnet_depth 328 -> 234 ms, resnet_depth
+    #   658 -> 575 ms (speed/bench_training.py model_throughput); for the 10-minute budget on 2 CPU cores
     force_warmup_steps: 600
     eval_mirror: true
     model_selection: false
-  "resnet*":  # the paper_four settings above, plus two for the 10-minute budget on 2 CPU cores (ResNet-18 costs
-    # ~3x AlexNet's step here: at 1,200 steps resnet_depth took 1,018 s alone on a slow day, 595 s on a fast one):
-    # * fused_optimizer: the fused AdamW kernel, the same update in one pass (100-step resnet_depth run 85 -> 73 s);
-    # * max_steps 700 with the same lr 3e-4 -> 1e-4 decay over the shorter schedule. Measured in README
-    #   "Floors and ceilings" (seeds 0-2 and the time of one run alone on 2 threads).
-    <<: *paper_four
     fused_optimizer: true
-    max_steps: 700
+  "resnet*":  # the paper_four settings above, and batches of 16 for the 10-minute budget on 2 CPU cores: a ResNet-18
+    # step costs ~2.5x an AlexNet one here (at batch 32, 1,200 steps: resnet_depth 1,018 s alone on a slow day).
+    # Batch 16 halves the step, 575 -> 309 ms, for the same 1,200 steps. Cutting steps instead lost the margin:
+    # 700 steps at batch 32 gave resnet 35.3, resnet_depth 35.9 test exact (seed 0; 1,200 steps: 39.5, 38.3).
+    # Measured in README "Floors and ceilings" (seeds 0-2, and one run of each alone on 2 threads, timed).
+    <<: *paper_four
+    batch_size: 16
   "cropforce*":  # beyond the paper (baselines/feedback_net.py): 0.5-1.0M parameters from scratch learn faster at
     # lr 1e-3 -> 1e-4 (seed 0 / 1 val exact 37.3 / 38.9, test 41.0 / 41.0) than at 3e-4 (37.7 / -, 40.0 / -) or
     # with 3,000 steps at 3e-4 (37.7 / 37.3, 41.1 / 39.0); model_kwargs fc_width and input_init_std are unused.

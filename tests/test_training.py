@@ -56,13 +56,14 @@ def test_quick_profile_tests_the_last_weights_of_the_papers_four(model):
     assert resolve_config("cropforce_depth").model_selection is True
 
 
-def test_quick_profile_gives_the_resnets_a_shorter_fused_schedule():
-    """configs/quick.yaml: for the 10-minute budget the ResNets take 700 fused AdamW steps, the AlexNets 1,200
-    unfused ones (the runs of README "Floors and ceilings"); warm-up, mirror and protocol are the same."""
+def test_quick_profile_gives_the_resnets_smaller_batches_and_the_fused_optimiser():
+    """configs/quick.yaml: for the 10-minute budget the four take fused AdamW steps, and the ResNets batches of 16
+    (the AlexNets 32; the runs of README "Floors and ceilings"); warm-up, mirror, protocol and schedule are the same."""
     alex, res = resolve_config("alexnet_depth"), resolve_config("resnet_depth")
-    assert (res.max_steps, res.fused_optimizer) == (700, True) and resolve_config("resnet").max_steps == 700
-    assert (alex.max_steps, alex.fused_optimizer) == (1200, False)
-    for key in ("force_warmup_steps", "eval_mirror", "model_selection", "lr", "lr_final", "batch_size"):
+    assert res.batch_size == resolve_config("resnet").batch_size == 16
+    assert alex.batch_size == resolve_config("alexnet").batch_size == 32
+    assert resolve_config("cropforce_depth").fused_optimizer is False
+    for key in ("max_steps", "fused_optimizer", "force_warmup_steps", "eval_mirror", "model_selection", "lr", "lr_final"):
         assert getattr(res, key) == getattr(alex, key), key
 
 
