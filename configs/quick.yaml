@@ -12,7 +12,8 @@ description: >
     (the same force-tower probe: 85% at lr 3e-4, 66% at 3e-3, 74% at 1e-3);
   * 1,200 steps: with He init of the from-scratch AlexNet towers (baselines/towers.py), alexnet reached 35.5%
     test exact after 800 steps (val exact 22.0% at step 218, 33.5% at 654, still rising), level with the
-    force_direction rule's 35.3%; 1,200 steps fit the 10-minute budget on 2 cores;
+    force_direction rule's 35.3%; 1,200 steps fit the 10-minute budget on 2 cores (the ResNets on batches of
+    16, see models: below; speed/bench_budget.py times one run of each);
   * W0 and the I-block of W drawn from N(0, 0.02) instead of N(0, 0.001) (with 0.001 the towers get almost
     no gradient in the first hundreds of steps);
   * mirror augmentation (hflip): a random half of each training batch seen in a mirror (image, box, impact

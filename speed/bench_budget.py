@@ -13,7 +13,7 @@ samples/s on different days), a reference throughput is measured in the same run
 batches; ``bench_training.model_throughput``). Compare wall times across days only together with it.
 
     .venv/bin/python speed/bench_budget.py [--models resnet_depth,alexnet_depth] [--seed 0] [--data DIR]
-        [--budget-s 600] [--threads 2]
+        [--budget-s 600] [--threads 2] [--set KEY=VALUE ...]
 
 The last line printed is a one-line JSON summary. Exit status 0 when every run is within the budget.
 """
@@ -47,14 +47,15 @@ def reference_rate(threads: int, steps: int = 6) -> float:
     return float(row["images_per_s"])
 
 
-def timed_run(model: str, seed: int, data: Path, threads: int) -> dict:
+def timed_run(model: str, seed: int, data: Path, threads: int, sets=()) -> dict:
     """Run ``model`` once in a fresh runs folder; its wall time and what its MLflow run recorded."""
     import mlflow
 
     exe = Path(sys.executable).with_name("forscene-bench")
     with tempfile.TemporaryDirectory(prefix=f"budget-{model}-") as runs:
         cmd = [str(exe) if exe.exists() else "forscene-bench", "run", "--model", model, "--seed", str(seed),
-               "--data", str(data), "--runs-dir", runs, "--no-progress", "--set", f"threads={threads}"]
+               "--data", str(data), "--runs-dir", runs, "--no-progress", "--set", f"threads={threads}",
+               *[arg for kv in sets for arg in ("--set", kv)]]
         t0 = time.perf_counter()
         proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
         wall = time.perf_counter() - t0
@@ -82,6 +83,8 @@ def main(argv=None) -> int:
     ap.add_argument("--data", default="data/forscene-procedural")
     ap.add_argument("--budget-s", type=float, default=BUDGET_S)
     ap.add_argument("--threads", type=int, default=os.cpu_count() or 2)
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="config override for every run (e.g. batch_size=32, to time a recipe the profile lacks)")
     ap.add_argument("--no-reference", action="store_true", help="skip the reference throughput (tests)")
     args = ap.parse_args(argv)
 
@@ -93,7 +96,7 @@ def main(argv=None) -> int:
     before = float("nan") if args.no_reference else reference_rate(args.threads)
     rows = []
     for model in [m for m in args.models.split(",") if m]:
-        rows.append(timed_run(model, args.seed, data, args.threads))
+        rows.append(timed_run(model, args.seed, data, args.threads, args.set))
         print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
     after = float("nan") if args.no_reference else reference_rate(args.threads)
 
