@@ -59,8 +59,8 @@ class RunConfig:
     momentum: float = 0.9  # SGD momentum (adamw: beta1)
     weight_decay: float = 5e-4  # L2 penalty (SGD) / decoupled decay (adamw)
     fused_optimizer: bool = False  # the optimiser's fused kernel (torch's fused=True): the same update rule in one
-    #    pass over the parameters, ~4x faster AdamW step on the CPU (speed/bench_training.py); rounding differs,
-    #    so a run with it does not repeat a run without it step for step
+    #    pass over the parameters (the ResNet-18 tower's AdamW step on the CPU: 52 -> 14 ms; whole training steps in
+    #    configs/quick.yaml); rounding differs, so a run with it does not repeat a run without it step for step
     gradient_clip: float | None = None  # clip the gradient norm at this value (None: no clipping)
     class_weight_power: float = 1.0  # q_t = (1 / frequency) ** power; 1 is the paper's inverse frequency
     force_warmup_steps: int = 0  # before training: N steps teaching the force tower to read synthetic force
