@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+ROOT = Path(__file__).resolve().parents[1]
 TINY_SCENES = 5  # with TINY_SEED the first five procedural scenes fall in val, train, train, test, test
 TINY_SEED = 17
 TINY_SIZE = 64  # px: the smallest input AlexNet's pooling stack accepts is 63
@@ -100,3 +101,14 @@ def refused(proc: subprocess.CompletedProcess, *names: str) -> str:
     for name in names:
         assert name in errors[0], (name, errors[0])
     return errors[0]
+
+
+def load_script(relative: str):
+    """A repository script that is not a package module (``speed/bench_training.py``), imported from its file."""
+    import importlib.util
+
+    path = ROOT / relative
+    spec = importlib.util.spec_from_file_location(path.stem, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module

@@ -3,21 +3,15 @@ reads back what the run recorded, and judges the wall time against the budget (e
 
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[1] / "speed" / "bench_budget.py"
-
+from conftest import load_script
 
 @pytest.fixture(scope="module")
 def bench():
-    spec = importlib.util.spec_from_file_location("bench_budget", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("speed/bench_budget.py")
 
 
 def test_a_run_over_the_budget_is_flagged_and_fails(bench, tiny_dataset, capsys):

@@ -5,25 +5,17 @@ through its own loss as in training."""
 
 from __future__ import annotations
 
-import importlib.util
 import math
-from pathlib import Path
 
 import pytest
 import torch
 
 from benchmark.registry import list_models
-from conftest import TINY_SIZE
-
-SCRIPT = Path(__file__).resolve().parents[1] / "speed" / "bench_training.py"
-
+from conftest import TINY_SIZE, load_script
 
 @pytest.fixture(scope="module")
 def bench():
-    spec = importlib.util.spec_from_file_location("bench_training", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("speed/bench_training.py")
 
 
 def test_synthetic_batch_labels_are_its_velocities_quantised(bench):
