@@ -30,6 +30,8 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT / "speed") not in sys.path:  # bench_training beside this file (imported lazily: it imports torch)
+    sys.path.insert(0, str(ROOT / "speed"))
 BUDGET_S = 600.0
 REFERENCE = {"model": "resnet_depth", "batch_size": 32, "sets": ("fused_optimizer=false",)}
 
@@ -37,8 +39,6 @@ REFERENCE = {"model": "resnet_depth", "batch_size": 32, "sets": ("fused_optimize
 def reference_rate(threads: int, steps: int = 6) -> float:
     """Training samples/s of the fixed reference workload (module docstring) on ``threads`` threads."""
     import torch
-
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
     from bench_training import model_throughput
 
     torch.set_num_threads(threads)
