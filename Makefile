@@ -4,14 +4,26 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-$(STAMP): pyproject.toml
+# constraints.txt is the locked environment: the exact versions the reference results were made with.
+$(STAMP): pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --upgrade pip
-	$(BIN)/pip install -e '.[test]'
+	$(BIN)/pip install -c constraints.txt -e '.[test]'
 	touch $(STAMP)
 
-.PHONY: install run test bench
+.PHONY: install run test bench lock
 install: $(STAMP)
+
+# Re-resolve the newest versions pyproject.toml allows into a scratch venv and write them to constraints.txt.
+lock:
+	rm -rf .venv-lock
+	$(PYTHON) -m venv .venv-lock
+	.venv-lock/bin/pip install --upgrade pip
+	.venv-lock/bin/pip install -e '.[test]'
+	{ echo "# The locked environment: exact versions of every package a fresh .venv resolves (make install uses it as"; \
+	  echo "# pip constraints). Refresh: make lock (a scratch venv from pyproject.toml without constraints, then pip freeze)."; \
+	  .venv-lock/bin/pip freeze --exclude-editable | grep -v '^forscene-bench'; } > constraints.txt
+	rm -rf .venv-lock
 
 run: $(STAMP)
 	$(BIN)/forscene-bench run --model resnet_depth

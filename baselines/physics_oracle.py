@@ -4,14 +4,10 @@ For each test push the oracle rebuilds its scene from the shard's ``scene.json``
 own physics (``manifest.json``: ``build.physics``, ``build.labels``), perturbs the boxes by a geometric noise,
 applies the stored impulse at the stored impact point and labels the motion with the dataset's quantiser.
 
-Noise (one draw per scene and seed, ``SeedSequence([seed, stable_hash(scene_id)])``), for every object:
-
-* centre (x, y): N(0, ``noise`` m) per axis (default 2 cm); the box's bottom height is kept, so supports hold;
-* yaw: N(0, ``noise_yaw_deg``) degrees (default 3);
-* horizontal size (half-extents x, y): x (1 + N(0, ``noise_size``)) (default 5 %, clipped to [0.5, 1.5]);
-  the height is kept (a taller table would bury what stands on it).
-
-The impact point moves with its object (it is kept in the box's own frame). Walls, floor and the camera are
+Noise (one draw per scene and seed, ``SeedSequence([seed, stable_hash(scene_id)])``), for every object, the
+rule of :mod:`benchmark.sim.noise` (the one the dataset's outcome distributions use): centre (x, y) N(0,
+``noise`` m) per axis (default 2 cm), yaw N(0, ``noise_yaw_deg``) degrees (default 3), horizontal size
+x (1 + N(0, ``noise_size``)) (default 5 %); bottoms and heights kept; the impact point moves with its object. Walls, floor and the camera are
 not perturbed. With ``noise=0`` (``--set model_kwargs.noise=0``) nothing is perturbed and the oracle must
 reproduce every stored label: 100.0 % exact is the standing check that a dataset is reproducible.
 ``noise_curve`` lists the centre noise levels (m) of the accuracy-against-noise figure (yaw and size noise
@@ -21,14 +17,18 @@ scale with it: 2 cm <-> 3 deg / 5 %).
 from __future__ import annotations
 
 import json
+import sys
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
+from benchmark.data.format import check_simulator
 from benchmark.labels.directions import SEQUENCE_LENGTH, label_sequence
 from benchmark.registry import register_rule
+from benchmark.sim.noise import Noise, carry_point
+from benchmark.sim.noise import perturb_scene as _perturb
 
 DEFAULT_NOISE_M = 0.02
 DEFAULT_NOISE_YAW_DEG = 3.0
@@ -37,29 +37,8 @@ NOISE_CURVE_M = (0.0, 0.01, 0.02, 0.05, 0.10)
 
 
 def perturb_scene(scene, rng: np.random.Generator, noise: float, yaw_deg: float, size: float):
-    """(perturbed scene, {object id: (old box, new box)}); ``noise == 0`` returns the scene unchanged."""
-    from benchmark.scenes.model import Box
-
-    if noise <= 0 and yaw_deg <= 0 and size <= 0:
-        return scene, {}
-    moved, objects = {}, []
-    for obj in scene.objects:  # one draw per object, in scene order: the same scene and seed give the same noise
-        d_xy = rng.normal(0.0, noise, 2) if noise > 0 else np.zeros(2)
-        d_yaw = np.deg2rad(rng.normal(0.0, yaw_deg)) if yaw_deg > 0 else 0.0
-        scale = np.clip(1.0 + rng.normal(0.0, size, 2), 0.5, 1.5) if size > 0 else np.ones(2)
-        old = obj.box
-        half = np.array([old.half_extents[0] * scale[0], old.half_extents[1] * scale[1], old.half_extents[2]])
-        centre = np.array([old.center[0] + d_xy[0], old.center[1] + d_xy[1], old.center[2]])
-        new = Box(centre, half, float(old.yaw + d_yaw))
-        moved[obj.id] = (old, new)
-        objects.append(replace(obj, box=new))
-    return replace(scene, objects=objects), moved
-
-
-def _carry_point(point: np.ndarray, old, new) -> np.ndarray:
-    """The world point at the same place of the box's own frame (scaled with the box) after the perturbation."""
-    local = old.rotation().T @ (point - old.center) / old.half_extents
-    return new.center + new.rotation() @ (local * new.half_extents)
+    """(perturbed scene, {object id: (old box, new box)}): :func:`benchmark.sim.noise.perturb_scene`."""
+    return _perturb(scene, rng, Noise(float(noise), float(yaw_deg), float(size)))
 
 
 def simulate_scene_pushes(job: tuple) -> tuple[list[int], np.ndarray]:
@@ -74,10 +53,12 @@ def simulate_scene_pushes(job: tuple) -> tuple[list[int], np.ndarray]:
     rng = np.random.default_rng(np.random.SeedSequence([seed, stable_hash(scene_key)]))
     scene, moved = perturb_scene(scene, rng, noise_m, yaw_deg, size)
     out = np.empty((len(rows), SEQUENCE_LENGTH), np.int64)
-    with Simulator(scene, PhysicsConfig(**physics)) as sim:
+    config = PhysicsConfig(**physics)  # stopped at the last sample tick: the label reads nothing later
+    config = replace(config, max_ticks=min(config.max_ticks, max(labels_cfg["sample_ticks"])))
+    with Simulator(scene, config) as sim:
         for i, (oid, point, impulse) in enumerate(zip(object_ids, points, impulses)):
             if oid in moved:
-                point = _carry_point(point, *moved[oid])
+                point = carry_point(point, *moved[oid])
             traj = sim.push(int(oid), point, impulse)
             velocities = traj.sampled_velocities(tuple(labels_cfg["sample_ticks"]))
             out[i] = label_sequence(velocities, labels_cfg["stop_speed"])
@@ -102,6 +83,9 @@ class PhysicsOracle:
         self.noise_curve = tuple(float(n) for n in noise_curve)
         manifest = json.loads((self.data_dir / "manifest.json").read_text())
         self.physics, self.labels_cfg = manifest["build"]["physics"], manifest["build"]["labels"]
+        warning = check_simulator(manifest, self.data_dir)  # another pybullet may not reproduce the labels
+        if warning:
+            print(f"WARNING: {warning}", file=sys.stderr, flush=True)
 
     def fit(self, train) -> "PhysicsOracle":
         return self  # nothing is learned: the oracle knows the scene

@@ -4,7 +4,7 @@ The store is the tree (PHYRE's compare script, run over MLflow): every FINISHED 
 ``forscene-bench`` that has test metrics (``forscene-bench run``, sweeps, ``forscene-bench submit``) is read;
 sweep parents are not runs of a method. Then:
 
-* **Groups.** Runs are grouped by (``dataset.checksum``, ``dataset.format_version``): numbers of two datasets are
+* **Groups.** Runs are grouped by (``dataset.id``, ``dataset.format_version``): numbers of two datasets are
   never averaged or compared. Groups of a superseded format version go to a "deprecated" section (OGB).
 * **Methods.** One row per method: a network is (model, profile, every param that changes what is trained:
   not the seed, the dataset path, threads, workers, evaluation batch or checkpoint period); a rule is
@@ -30,7 +30,7 @@ Writes ``leaderboard.md``, ``leaderboard.csv``, ``held_out.csv``, ``leaderboard.
 (bars with error bars; the relaxed-criteria curves of every method overlaid; the held-out bars), and logs them
 as artifacts of a run in the experiment ``forscene-bench-leaderboard``. ``check`` compares the tables with an
 expected-numbers file (columns ``dataset, method, held_out, metric, expected, tolerance``; percent and
-percentage points; ``dataset`` a checksum prefix, ``held_out`` empty for the zoo table): a number that moved
+percentage points; ``dataset`` a dataset ID prefix, ``held_out`` empty for the zoo table): a number that moved
 more than its tolerance either way, or a row that is missing, is a failure.
 """
 
@@ -69,7 +69,7 @@ class Record:
     run_id: str
     model: str
     seed: str
-    checksum: str
+    dataset_id: str  # the dataset's content ID (format 3; the file checksum of older formats)
     format_version: str
     source: str
     kind: str  # "network" | "floor" | "ceiling" | "baseline" (another rule) | "submission"
@@ -82,6 +82,11 @@ class Record:
     start_time: int
     artifact_uri: str
     run_dir: str | None = None
+    tags: dict = field(default_factory=dict)  # the run's MLflow tags (code version, hardware, profile, ...)
+    wall_s: float | None = None  # the run's wall time, seconds
+    predictions: str | None = None  # a committed record's predictions file (benchmark.results)
+    record_path: str | None = None  # a committed record's own file
+    config: dict | None = None  # a committed record's run config
 
 
 def _paged(client, experiment_ids, query: str):
@@ -168,7 +173,7 @@ def collect(uri: str, experiment: str = EXPERIMENT) -> list[Record]:
     out = []
     for r in _paged(client, [exp.experiment_id], "attributes.status = 'FINISHED'"):
         tags, metrics = r.data.tags, r.data.metrics
-        if tags.get(SWEEP_PARENT_TAG) == "true" or "test/exact" not in metrics or "dataset.checksum" not in tags \
+        if tags.get(SWEEP_PARENT_TAG) == "true" or "test/exact" not in metrics or ("dataset.id" not in tags and "dataset.checksum" not in tags) \
                 or "forscene.model" not in tags:
             continue
         model = tags["forscene.model"]
@@ -176,13 +181,13 @@ def collect(uri: str, experiment: str = EXPERIMENT) -> list[Record]:
         key, label = method_of(model, tags.get("forscene.profile", ""), r.data.params, kind)
         held = r.data.params.get("held_out", "None")
         out.append(Record(
-            run_id=r.info.run_id, model=model, seed=tags.get("seed", ""), checksum=tags["dataset.checksum"],
+            run_id=r.info.run_id, model=model, seed=tags.get("seed", ""), dataset_id=tags.get("dataset.id") or tags["dataset.checksum"],
             format_version=tags.get("dataset.format_version", "?"), source=tags.get("dataset.source", ""),
             kind=kind, key=key, label=label, held_out=None if held in ("None", "") else held,
             metrics={k[5:]: v for k, v in metrics.items() if k.startswith("test/")},
             held_metrics={k[14:]: v for k, v in metrics.items() if k.startswith("test_held_out/")},
             params=dict(r.data.params), start_time=int(r.info.start_time or 0), artifact_uri=r.info.artifact_uri,
-            run_dir=tags.get("forscene.run_dir")))
+            run_dir=tags.get("forscene.run_dir"), tags=dict(tags), wall_s=metrics.get("wall_s")))
     return out
 
 
@@ -190,10 +195,10 @@ def newest_per_seed(records: list[Record]) -> list[Record]:
     """The newest run per (dataset, method, held-out category, seed)."""
     best: dict[tuple, Record] = {}
     for r in records:
-        k = (r.checksum, r.format_version, r.key, r.held_out, r.seed)
+        k = (r.dataset_id, r.format_version, r.key, r.held_out, r.seed)
         if k not in best or r.start_time > best[k].start_time:
             best[k] = r
-    return sorted(best.values(), key=lambda r: (r.checksum, r.label, str(r.held_out), r.seed))
+    return sorted(best.values(), key=lambda r: (r.dataset_id, r.label, str(r.held_out), r.seed))
 
 
 # --------------------------------------------------------------------------------------- predictions
@@ -204,6 +209,8 @@ def predictions_path(record: Record) -> Path | None:
     downloaded from a tracking server; None if it has none."""
     from urllib.parse import unquote, urlparse
 
+    if record.predictions:  # a committed record (benchmark.results)
+        return Path(record.predictions) if Path(record.predictions).is_file() else None
     rel = Path("predictions") / "test_predictions.parquet"
     candidates = []
     if record.artifact_uri.startswith("file:"):
@@ -309,7 +316,7 @@ def paper_numbers(reference: dict, model: str, kind: str) -> tuple[float, float]
 class Group:
     """The runs of one dataset: its zoo table and its held-out tables."""
 
-    checksum: str
+    dataset_id: str  # the dataset's content ID (format 3; the file checksum of older formats)
     format_version: str
     source: str
     records: list[Record]
@@ -318,7 +325,7 @@ class Group:
 
     @property
     def name(self) -> str:
-        return self.checksum[:12]
+        return self.dataset_id[:12]
 
     @property
     def n_test(self) -> int:
@@ -414,16 +421,16 @@ def held_out_table(records: list[Record], label: str, reference: dict):
 
 
 def build(records: list[Record], reference: dict, n_boot: int | None = None) -> list[Group]:
-    """The groups (one per dataset checksum and format version), current format first, with their tables."""
+    """The groups (one per dataset ID and format version), current format first, with their tables."""
     from benchmark.data.format import FORMAT_VERSION
 
     records = newest_per_seed(records)
     groups: dict[tuple, list[Record]] = {}
     for r in records:
-        groups.setdefault((r.checksum, r.format_version), []).append(r)
+        groups.setdefault((r.dataset_id, r.format_version), []).append(r)
     out = []
-    for (checksum, version), recs in sorted(groups.items(), key=lambda kv: (kv[0][1] != FORMAT_VERSION, -len(kv[1]), kv[0])):
-        g = Group(checksum, version, recs[0].source, recs)
+    for (identity, version), recs in sorted(groups.items(), key=lambda kv: (kv[0][1] != FORMAT_VERSION, -len(kv[1]), kv[0])):
+        g = Group(identity, version, recs[0].source, recs)
         g.zoo = zoo_table(recs, reference, n_boot=n_boot)
         for label in sorted({r.label for r in recs if r.held_out is not None}):
             g.held_out[label] = held_out_table(recs, label, reference)
@@ -560,7 +567,7 @@ def write_outputs(groups: list[Group], out_dir, reference: dict, uri: str) -> li
     written = []
     md = ["# Leaderboard", "",
           (f"Generated by `forscene-bench leaderboard` from `{_public_uri(uri)}`. Test %, mean ± std over runs "
-           "(seeds); one table per dataset (checksum and format version): numbers of two datasets are never mixed."), ""]
+           "(seeds); one table per dataset (content ID and format version): numbers of two datasets are never mixed."), ""]
     html = ["<!doctype html><html><head><meta charset='utf-8'><title>forscene-bench leaderboard</title>",
             ("<style>body{font-family:sans-serif;max-width:1200px;margin:auto}table{border-collapse:collapse;"
              "font-size:13px}td,th{border:1px solid #ccc;padding:3px 6px}</style></head><body>"),
@@ -580,7 +587,7 @@ def write_outputs(groups: list[Group], out_dir, reference: dict, uri: str) -> li
             md += [markdown_table(shown), ""]
             html.append(shown.to_html(index=False, escape=True))
             z = g.zoo.copy()
-            z.insert(0, "dataset_checksum", g.checksum)
+            z.insert(0, "dataset_id", g.dataset_id)
             z.insert(1, "format_version", g.format_version)
             z.insert(2, "source", g.source)
             csv_rows.append(z)
@@ -590,7 +597,7 @@ def write_outputs(groups: list[Group], out_dir, reference: dict, uri: str) -> li
             html.append(f"<h3>Held-out categories (Table 2): {label}</h3>")
             html.append(held_out_display(df).to_html(index=False, escape=True))
             h = df.copy()
-            h.insert(0, "dataset_checksum", g.checksum)
+            h.insert(0, "dataset_id", g.dataset_id)
             h.insert(1, "format_version", g.format_version)
             held_rows.append(h)
         md += [f"![{p.stem}](plots/{p.name})" for p in plots] + [""]
@@ -727,7 +734,7 @@ def check(groups: list[Group], expected_csv) -> list[str]:
             expected, tol = float(row["expected"]), float(row["tolerance"])
         except ValueError:
             raise UserError(f"{where}: expected and tolerance must be numbers") from None
-        matches = [g for g in groups if g.checksum.startswith(str(row["dataset"]))]
+        matches = [g for g in groups if g.dataset_id.startswith(str(row["dataset"]))]
         if len(matches) != 1:
             failures.append(f"{where}: {'no' if not matches else 'more than one'} dataset in the store matches")
             continue
@@ -759,11 +766,13 @@ def _lookup(g: Group, method: str, held_out: str | None, metric: str) -> float |
 
 
 def make_leaderboard(uri: str, out_dir, *, reference_path=None, log: bool = True, n_boot: int | None = None,
-                     checksum: str | None = None):
-    """Read the store, build the groups, write the outputs and (``log``) record them as an MLflow run.
-    ``checksum``: only the runs of that dataset. Returns (groups, written paths, leaderboard run id or None)."""
+                     dataset_id: str | None = None, records: list[Record] | None = None):
+    """Read the store (or take ``records``: committed results, ``benchmark.results``), build the groups, write the
+    outputs and (``log``) record them as an MLflow run. ``dataset_id``: only the runs of that dataset. Returns
+    (groups, written paths, leaderboard run id or None)."""
     reference = load_reference(reference_path)
-    records = [r for r in collect(uri) if checksum is None or r.checksum == checksum]
+    records = [r for r in (collect(uri) if records is None else records)
+               if dataset_id is None or r.dataset_id == dataset_id]
     groups = build(records, reference, n_boot=n_boot)
     written = write_outputs(groups, out_dir, reference, uri)
     run_id = None

@@ -13,7 +13,7 @@ from typing import Protocol
 import numpy as np
 
 from benchmark.scenes.model import SceneImages
-from benchmark.scenes.splits import PROCEDURAL_SPLIT_SHARES, hash_split
+from benchmark.scenes.splits import PROCEDURAL_BLOCK, block_split
 
 
 class SceneSource(Protocol):
@@ -33,16 +33,16 @@ class ProceduralSource:
 
     name = "procedural"
 
-    def __init__(self, scenes: int, config=None, split_shares: dict | None = None):
+    def __init__(self, scenes: int, config=None, split_block: dict | None = None):
         from benchmark.scenes.procedural import ProceduralConfig
 
         self.scenes = scenes
         self.config = config or ProceduralConfig()
-        self.split_shares = dict(PROCEDURAL_SPLIT_SHARES if split_shares is None else split_shares)
+        self.split_block = dict(PROCEDURAL_BLOCK if split_block is None else split_block)  # scenes per split per block
         self._renderer = None
 
     def params(self) -> dict:
-        return {"scenes": self.scenes, "split_shares": self.split_shares, "procedural": asdict(self.config)}
+        return {"scenes": self.scenes, "split_block": self.split_block, "procedural": asdict(self.config)}
 
     def scene_ids(self) -> list[str]:
         return [f"proc-{i:06d}" for i in range(self.scenes)]
@@ -59,7 +59,8 @@ class ProceduralSource:
         return SceneImages(scene, out.rgb, out.depth, out.instances)
 
     def split_of(self, scene_id: str, seed: int) -> str:
-        return hash_split(scene_id, seed, self.split_shares)
+        """``benchmark.scenes.splits.block_split`` of the scene's number (``proc-000123`` -> 123)."""
+        return block_split(int(scene_id.rsplit("-", 1)[1]), seed, self.split_block)
 
     def __getstate__(self):  # the renderer holds a pybullet client: never ship it to a worker
         d = dict(self.__dict__)

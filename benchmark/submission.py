@@ -7,7 +7,7 @@ recorded as a FINISHED MLflow run of the experiment ``forscene-bench``, which th
 method ``NAME (submission)``, one run per seed:
 
 * tags ``forscene.submission=true``, ``forscene.model=NAME``, ``forscene.profile=submission``, ``seed``,
-  ``dataset.checksum`` / ``dataset.format_version`` / ``dataset.source`` / ``dataset.path``,
+  ``dataset.id`` / ``dataset.checksum`` / ``dataset.format_version`` / ``dataset.source`` / ``dataset.path``,
   ``submission.file`` and ``submission.file_sha256``, and every meta key as ``meta.<key>`` (nested keys
   joined by dots);
 * params ``n_train`` / ``n_val`` / ``n_test``; metrics ``test/*`` (every evaluator key) and ``floor/*`` (the
@@ -73,7 +73,7 @@ def submit(data, predictions, name: str, *, meta_path=None, seed: int = 0, track
            runs_dir="runs", verify: bool = True) -> tuple[str, dict, bool]:
     """Score and record a submission: (run id, test metrics, whether a new run was recorded)."""
     from benchmark import __version__
-    from benchmark.data.format import load_pushes, sha256_file
+    from benchmark.data.format import dataset_key, load_pushes, sha256_file
     from benchmark.eval.predictions import match_predictions, read_predictions, score_predictions, write_predictions
     from benchmark.tracking import Tracker, git_commit, resolve_tracking_uri
     from benchmark.train.run import quiet_backends
@@ -82,7 +82,7 @@ def submit(data, predictions, name: str, *, meta_path=None, seed: int = 0, track
     meta = read_meta(meta_path) if meta_path else {}
     data, predictions = Path(data), Path(predictions)
     scores = score_predictions(data, predictions, verify=verify)  # PredictionsError / DatasetError name the problem
-    from benchmark.data.format import load_manifest
+    from benchmark.data.format import dataset_key, load_manifest
 
     manifest = load_manifest(data)
     file_sha = sha256_file(predictions)
@@ -94,7 +94,7 @@ def submit(data, predictions, name: str, *, meta_path=None, seed: int = 0, track
     same = tracker.client.search_runs(
         [tracker.experiment_id], max_results=1, order_by=["attributes.start_time DESC"],
         filter_string=f"tags.`forscene.submission` = 'true' and tags.`forscene.model` = '{name}' and "
-                      f"tags.seed = '{seed}' and tags.`dataset.checksum` = '{manifest['checksum']}' and "
+                      f"tags.seed = '{seed}' and tags.`dataset.id` = '{dataset_key(manifest)}' and "
                       f"tags.`submission.file_sha256` = '{file_sha}' and attributes.status = 'FINISHED'")
     if same:
         return same[0].info.run_id, scores["predictions"], False
@@ -104,8 +104,8 @@ def submit(data, predictions, name: str, *, meta_path=None, seed: int = 0, track
     preds = match_predictions(read_predictions(predictions), test, predictions)
     run_id = tracker.start(run_name=f"submission-{name}-s{seed}", tags={
         "forscene.submission": "true", "forscene.model": name, "forscene.profile": "submission", "seed": seed,
-        "dataset.checksum": manifest["checksum"], "dataset.format_version": manifest["format_version"],
-        "dataset.source": manifest.get("source", ""), "dataset.path": str(data.resolve()),
+        "dataset.id": dataset_key(manifest), "dataset.checksum": manifest["checksum"],
+        "dataset.format_version": manifest["format_version"], "dataset.source": manifest.get("source", ""), "dataset.path": str(data.resolve()),
         "submission.file": predictions.name, "submission.file_sha256": file_sha,
         "package.version": __version__, "git.commit": str(git_commit()),
         **{f"meta.{k}": v for k, v in _flat(meta).items()}})

@@ -110,7 +110,7 @@ def matching_runs(client, experiment_id: str, config: RunConfig, checksum: str) 
     from benchmark.registry import model_entry
 
     kind = model_entry(config.model).kind
-    query = f"tags.`forscene.model` = '{config.model}' and tags.`dataset.checksum` = '{checksum}'"
+    query = f"tags.`forscene.model` = '{config.model}' and tags.`dataset.id` = '{checksum}'"
     want = identity(config_params(config), kind)
     runs, token = [], None
     while True:
@@ -140,7 +140,7 @@ def run_one(config: RunConfig, *, tracking_uri: str, runs_dir="runs", sweep_id: 
 
     ``config.data`` must name the dataset folder (``train.run.ensure_dataset``). Returns an :class:`Outcome` (the
     run id and what happened); an exception of the run propagates after its run is tagged as the sweep's child."""
-    from benchmark.data.format import load_manifest
+    from benchmark.data.format import dataset_key, load_manifest
     from benchmark.errors import CheckpointError
     from benchmark.registry import model_entry
     from benchmark.tracking import Tracker
@@ -148,7 +148,7 @@ def run_one(config: RunConfig, *, tracking_uri: str, runs_dir="runs", sweep_id: 
 
     tracker = Tracker(tracking_uri)
     manifest = load_manifest(config.data)
-    checksum = manifest["checksum"]
+    checksum = dataset_key(manifest)
     wanted = resolved_config(config, tracker, manifest)  # what a new run would record (features_from, depth_model)
     found = matching_runs(tracker.client, tracker.experiment_id, wanted, checksum)
     done = [r for r in found if r.info.status == "FINISHED"]
@@ -270,10 +270,10 @@ def run_sweep(kind: str, configs: list[RunConfig], spec: dict, *, tracking_uri: 
 
     ``spec``: what the sweep is (its id is its hash); ``dataset_checksum`` is added. A failing config is
     reported and the others still run; Ctrl-C stops the sweep (the parent is marked KILLED)."""
-    from benchmark.data.format import load_manifest
+    from benchmark.data.format import dataset_key, load_manifest
     from benchmark.tracking import Tracker
 
-    spec = {"kind": kind, **spec, "dataset_checksum": load_manifest(configs[0].data)["checksum"] if configs else ""}
+    spec = {"kind": kind, **spec, "dataset_checksum": dataset_key(load_manifest(configs[0].data)) if configs else ""}
     sweep_id = sweep_id_of(spec)
     tracker = Tracker(tracking_uri)
     parent = _open_parent(tracker, sweep_id, spec)

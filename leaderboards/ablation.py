@@ -61,7 +61,7 @@ def main(argv=None) -> int:
 
     import pandas as pd
 
-    from benchmark.data.format import load_manifest
+    from benchmark.data.format import dataset_key, load_manifest
     from benchmark.eval.significance import paired_bootstrap
     from benchmark.leaderboard import (
         collect,
@@ -75,7 +75,7 @@ def main(argv=None) -> int:
     from benchmark.tracking import resolve_tracking_uri
 
     uri = resolve_tracking_uri(args.tracking_uri, args.runs_dir)
-    checksum = load_manifest(args.data)["checksum"]
+    checksum = dataset_key(load_manifest(args.data))
     configs = {r: grid_configs([ROWS[r][0]], seeds, profile=args.profile, data=args.data, sets=ROWS[r][1])
                for r in rows}
     if args.run:
@@ -83,7 +83,7 @@ def main(argv=None) -> int:
             model, sets, _ = ROWS[r]
             run_sweep("grid", configs[r], {"models": [model], "seeds": seeds, "profile": args.profile,
                                            "sets": list(sets)}, tracking_uri=uri, runs_dir=args.runs_dir)
-    records = [x for x in collect(uri) if x.checksum == checksum and x.held_out is None and x.seed in map(str, seeds)]
+    records = [x for x in collect(uri) if x.dataset_id == checksum and x.held_out is None and x.seed in map(str, seeds)]
 
     def runs_of(model: str, label: str | None = None) -> list:
         found = {}
@@ -126,7 +126,7 @@ def main(argv=None) -> int:
         out.append(line(m, "floor (rule)", summary(runs_of(m, m))))
     out.append(line(ORACLE, "ceiling: re-simulation, default noise", oracle))
     table = markdown_table(pd.DataFrame(out))
-    print(f"dataset {args.data} (checksum {checksum[:12]}), profile {args.profile}, test %, mean ± std over the "
+    print(f"dataset {args.data} (dataset ID {checksum[:12]}), profile {args.profile}, test %, mean ± std over the "
           f"seeds found of {args.seeds}; gap closed = (exact - force_direction) / (physics_oracle - force_direction)")
     print(table)
     if args.out:

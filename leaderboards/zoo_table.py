@@ -7,7 +7,7 @@
 ``--run`` is a grid sweep (``benchmark.sweep``: a (model, seed) already finished with the same config on the
 same dataset is skipped, an unfinished one resumed); the table is the leaderboard's zoo table
 (``benchmark.leaderboard``: mean ± std over seeds, paired bootstrap against the best row) restricted to the
-dataset given by ``--data`` (its checksum) and the models asked for. The full leaderboard (every dataset,
+dataset given by ``--data`` (its dataset ID) and the models asked for. The full leaderboard (every dataset,
 held-out tables, plots, HTML) is ``forscene-bench leaderboard``.
 """
 
@@ -35,7 +35,7 @@ def main(argv=None) -> int:
                    help="rule whose mean test exact each network must beat by more than its seed spread ('' : no check)")
     args = p.parse_args(argv)
 
-    from benchmark.data.format import load_manifest
+    from benchmark.data.format import dataset_key, load_manifest
     from benchmark.leaderboard import (build, collect, floor_margins, floor_margins_display, load_reference,
                                        markdown_table, zoo_display)
     from benchmark.sweep import grid_configs, run_sweep
@@ -44,14 +44,14 @@ def main(argv=None) -> int:
     models = [m for m in args.models.split(",") if m]
     seeds = [int(s) for s in args.seeds.split(",") if s]
     uri = resolve_tracking_uri(args.tracking_uri, args.runs_dir)
-    checksum = load_manifest(args.data)["checksum"]
+    checksum = dataset_key(load_manifest(args.data))
     if args.run:
         configs = grid_configs(models, seeds, profile=args.profile, data=args.data, sets=args.set)
         run_sweep("grid", configs, {"models": models, "seeds": seeds, "profile": args.profile, "sets": list(args.set)},
                   tracking_uri=uri, runs_dir=args.runs_dir)
-    records = [r for r in collect(uri) if r.checksum == checksum and r.model in models and r.seed in map(str, seeds)]
+    records = [r for r in collect(uri) if r.dataset_id == checksum and r.model in models and r.seed in map(str, seeds)]
     groups = build(records, load_reference())
-    print(f"dataset {args.data} (checksum {checksum[:12]}), test %, mean ± std over seeds {args.seeds}")
+    print(f"dataset {args.data} (dataset ID {checksum[:12]}), test %, mean ± std over seeds {args.seeds}")
     text = markdown_table(zoo_display(groups[0].zoo)) if groups else "no finished runs of these models on this dataset"
     if args.floor and groups:
         margins = floor_margins(records, args.floor)

@@ -15,6 +15,14 @@ TINY_SIZE = 64  # px: the smallest input AlexNet's pooling stack accepts is 63
 MIN_TRAIN_PUSHES = 32  # the overfitting test needs this many training pushes
 
 
+def few_outcomes():
+    """An outcome config of 2 re-simulations: for the builds whose tests do not look at the distributions (the
+    default 16 makes a val / test scene about 5 s dearer)."""
+    from benchmark.data.build import OutcomeConfig
+
+    return OutcomeConfig(samples=2)
+
+
 @pytest.fixture(scope="session")
 def tiny_dataset(tmp_path_factory) -> Path:
     """A 5-scene procedural dataset built once per session with ``build_dataset`` (read-only for tests:

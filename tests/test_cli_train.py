@@ -206,11 +206,13 @@ def test_predict_bad_queries(capsys, tmp_path, tiny_run, tiny_dataset, test_spli
 
 
 def test_default_dataset_is_built_on_first_use(capsys, in_tmp):
-    """Without --data, `run` builds data/forscene-procedural in the current folder (here 3 scenes, which with
-    seed 0 fall in test, test, train: the run then stops with a clear message about the empty val split)."""
-    rc, _, err = run_cli(capsys, "run", "--model", "alexnet", "--no-progress", *SETS, "--set", "default_scenes=3")
-    assert (in_tmp / "data" / "forscene-procedural" / "manifest.json").is_file()
-    assert rc == 2 and "val split has no pushes" in err
+    """Without --data, `run` builds data/forscene-procedural in the current folder (here 3 scenes: the first three
+    of a block of the split are one train, one val and one test scene) and runs on it."""
+    rc, out, err = run_cli(capsys, "run", "--model", "most_frequent", "--no-progress", "--set", "default_scenes=3")
+    manifest = json.loads((in_tmp / "data" / "forscene-procedural" / "manifest.json").read_text())
+    assert manifest["counts"]["scenes_by_split"] == {"test": 1, "train": 1, "val": 1}
+    assert rc == 0, err
+    assert "default dataset data/forscene-procedural not found: building it (3 procedural scenes" in err
 
 
 def test_predict_never_runs_code_from_a_checkpoint(capsys, tmp_path, tiny_dataset, test_split):

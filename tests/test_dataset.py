@@ -13,6 +13,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from conftest import few_outcomes
+
 from benchmark.data.build import BuildConfig, build_dataset
 from benchmark.files.atomic import TMP_MARK
 from benchmark.data.format import FORMAT_VERSION, LABEL_COLUMNS, PUSH_COLUMNS, load_manifest, load_pushes
@@ -25,7 +27,8 @@ SCENES = 3
 
 
 def _build(out, seed=0, scenes=SCENES, workers=1):
-    return build_dataset(ProceduralSource(scenes=scenes), out, BuildConfig(seed=seed), workers=workers, progress=False)
+    return build_dataset(ProceduralSource(scenes=scenes), out, BuildConfig(seed=seed, outcomes=few_outcomes()),
+                         workers=workers, progress=False)
 
 
 @pytest.fixture(scope="module")
@@ -51,8 +54,8 @@ def test_layout_manifest_and_table(built):
     assert table["push_id"].is_unique
     for sid in table["scene_id"].unique():
         folder = out / "scenes" / sid
-        for name in ("scene.json", "rgb.png", "depth.png", "instances.png", "pushes.parquet", "trajectories.npz",
-                     "metadata.json"):
+        for name in ("scene.json", "rgb.png", "depth.png", "instances.png", "pushes.parquet", "outcomes.parquet",
+                     "trajectories.npz", "metadata.json"):
             assert (folder / name).is_file(), name
     # 3 levels: the same direction at 1x, 2x, 3x
     first = table.groupby(["scene_id", "object_id", "point_index"])
@@ -115,9 +118,10 @@ def test_split_is_a_pure_function_in_the_paper_proportions():
 def test_resume_after_a_kill_equals_an_uninterrupted_build(built, tmp_path):
     out, manifest = built
     target = tmp_path / "killed"
-    code = ("import sys; from benchmark.data.build import BuildConfig, build_dataset; "
+    code = ("import sys; from benchmark.data.build import BuildConfig, OutcomeConfig, build_dataset; "
             "from benchmark.sources import ProceduralSource;"
-            f"build_dataset(ProceduralSource(scenes={SCENES}), sys.argv[1], BuildConfig(seed=0), progress=False)")
+            f"build_dataset(ProceduralSource(scenes={SCENES}), sys.argv[1], "
+            f"BuildConfig(seed=0, outcomes=OutcomeConfig(samples={few_outcomes().samples})), progress=False)")
     proc = subprocess.Popen([sys.executable, "-c", code, str(target)], cwd=Path(__file__).parents[1])
     deadline = time.time() + 120
     while time.time() < deadline and not list((target / "scenes").glob("proc-*")):

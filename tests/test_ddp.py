@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
-from conftest import tiny_sets
+from conftest import few_outcomes, tiny_sets
 
 from benchmark import cli
 from benchmark.errors import ConfigError
@@ -28,8 +28,8 @@ def odd_dataset(tmp_path_factory):
     from benchmark.sources import ProceduralSource
 
     out = tmp_path_factory.mktemp("data") / "forscene-odd"
-    manifest = build_dataset(ProceduralSource(scenes=ODD_SCENES), out, BuildConfig(seed=ODD_SEED), workers=1,
-                             progress=False)
+    config = BuildConfig(seed=ODD_SEED, outcomes=few_outcomes())
+    manifest = build_dataset(ProceduralSource(scenes=ODD_SCENES), out, config, workers=1, progress=False)
     by_split = manifest["counts"]["pushes_by_split"]
     assert all(by_split.get(s, 0) > 0 for s in ("train", "val", "test")), by_split
     assert by_split["test"] % 2 == 1, f"the test split must not split evenly over 2 processes: {by_split}"
@@ -88,6 +88,7 @@ def test_two_cpu_processes_log_what_one_process_predicts(odd_dataset, tmp_path, 
 
     from benchmark.data.format import labels_of
     from benchmark.eval.metrics import evaluate
+    from benchmark.eval.outcomes import evaluation_inputs
     from benchmark.inputs.datamodule import ForSceneDataModule
     from benchmark.train.config import RunConfig
     from benchmark.train.recipe import (
@@ -128,7 +129,7 @@ def test_two_cpu_processes_log_what_one_process_predicts(odd_dataset, tmp_path, 
     trainer = build_trainer(config, None, progress=False)
     batches = trainer.predict(recipe, datamodule=dm, ckpt_path=str(run_dir / "checkpoints" / "best.ckpt"))
     single = gather_predictions(trainer, batches, len(test)).numpy()  # (21, 6)
-    metrics = evaluate(labels_of(test), single, test["category"].to_numpy())
+    metrics = evaluate(labels_of(test), single, test["category"].to_numpy(), **evaluation_inputs(odd_dataset, test))
 
     logged = pd.read_parquet(run_dir / "predictions" / "test_predictions.parquet")
     assert logged["push_id"].tolist() == test["push_id"].tolist()

@@ -16,7 +16,7 @@ from scipy.stats import binom
 
 from benchmark import cli
 from benchmark.data.format import load_manifest, load_pushes
-from conftest import TINY_SEED
+from conftest import TINY_SEED, few_outcomes
 
 STOP = 17
 LABELS = [f"label_{t}" for t in range(6)]
@@ -57,7 +57,8 @@ def other_dataset(tmp_path_factory):
     from benchmark.sources import ProceduralSource
 
     out = tmp_path_factory.mktemp("data_b") / "forscene-tiny-b"
-    build_dataset(ProceduralSource(scenes=4), out, BuildConfig(seed=TINY_SEED), workers=1, progress=False)
+    build_dataset(ProceduralSource(scenes=4), out, BuildConfig(seed=TINY_SEED, outcomes=few_outcomes()), workers=1,
+                  progress=False)
     return out
 
 
@@ -103,14 +104,14 @@ def zoo(board) -> pd.DataFrame:
 
 def test_one_table_per_dataset_never_mixed(board, tiny_dataset, other_dataset):
     df = zoo(board)
-    tiny, other = load_manifest(tiny_dataset)["checksum"], load_manifest(other_dataset)["checksum"]
-    assert set(df["dataset_checksum"]) == {tiny, other}
-    mf = df[df["method"] == "most_frequent"].set_index("dataset_checksum")
+    tiny, other = load_manifest(tiny_dataset)["dataset_id"], load_manifest(other_dataset)["dataset_id"]
+    assert set(df["dataset_id"]) == {tiny, other}
+    mf = df[df["method"] == "most_frequent"].set_index("dataset_id")
     assert mf.loc[tiny, "runs"] == 2 and mf.loc[other, "runs"] == 1
     assert mf.loc[tiny, "exact_mean"] == pytest.approx(100 * most_frequent_exact(tiny_dataset), abs=1e-3)
     assert mf.loc[other, "exact_mean"] == pytest.approx(100 * most_frequent_exact(other_dataset), abs=1e-3)
     assert most_frequent_exact(tiny_dataset) != most_frequent_exact(other_dataset)  # a mix would show
-    assert set(df[df["dataset_checksum"] == other]["method"]) == {"most_frequent"}
+    assert set(df[df["dataset_id"] == other]["method"]) == {"most_frequent"}
     md = (board["out"] / "leaderboard.md").read_text()
     assert md.count("## Dataset `") == 2
 
@@ -131,7 +132,7 @@ def test_paired_bootstrap_on_hand_computed_cases():
 
 def test_each_row_is_tested_against_the_best_on_the_same_pushes(board, tiny_dataset):
     df = zoo(board)
-    df = df[df["dataset_checksum"] == load_manifest(tiny_dataset)["checksum"]].set_index("method")
+    df = df[df["dataset_id"] == load_manifest(tiny_dataset)["dataset_id"]].set_index("method")
     n = board["n_test"]
     assert df.loc["perfect (submission)", "best"] and df.loc["perfect (submission)", "exact_mean"] == 100.0
     row = df.loc["one_wrong (submission)"]
@@ -190,7 +191,7 @@ def test_check_fails_on_a_regression_and_on_a_missing_row(board, tiny_dataset, t
     from benchmark.leaderboard import build, check, collect, load_reference
 
     measured = 100 * most_frequent_exact(tiny_dataset)
-    ds = load_manifest(tiny_dataset)["checksum"][:12]
+    ds = load_manifest(tiny_dataset)["dataset_id"][:12]
     header = "dataset,method,held_out,metric,expected,tolerance\n"
     good = tmp_path / "good.csv"
     good.write_text(header + f"{ds},most_frequent,,exact,{measured:.2f},0.1\n"
@@ -281,7 +282,7 @@ def test_floor_margins_on_hand_computed_cases():
     from benchmark.leaderboard import Record, floor_margins
 
     def rec(model, seed, exact, kind="network", start=1):
-        return Record(run_id=f"{model}-{seed}-{start}", model=model, seed=str(seed), checksum="c", format_version="3",
+        return Record(run_id=f"{model}-{seed}-{start}", model=model, seed=str(seed), dataset_id="c", format_version="3",
                       source="procedural", kind=kind, key=(model,), label=model, held_out=None,
                       metrics={"exact": exact}, held_metrics={}, params={}, start_time=start, artifact_uri="")
 

@@ -141,7 +141,7 @@ def _unfinished_run(tmp_path, status: str = "RUNNING", held_out=None, name: str 
     tracker = Tracker(uri)
     config = RunConfig.from_dict({"model": "alexnet_depth", "input_size": TINY_SIZE, "held_out": held_out})
     run_id = tracker.start(run_name=name, tags={"forscene.model": "alexnet_depth", "forscene.profile": "quick",
-                                                "seed": "0", "dataset.checksum": "c0ffee"})
+                                                "seed": "0", "dataset.id": "c0ffee"})
     run_dir = tmp_path / "runs" / run_id
     tracker.set_tags({"forscene.run_dir": str(run_dir)})
     tracker.log_params({"held_out": str(held_out)})

@@ -146,3 +146,31 @@ def test_simulate_cli_prints_velocities_and_labels(capsys):
     out = json.loads(capsys.readouterr().out)
     assert out["labels"][0] == 0 and out["names"][0] == "right"
     assert len(out["velocities"]) == 6 and out["impulse"] == [1.0, 0.0, 0.0]
+
+
+def test_static_bodies_as_rigid_bodies_change_no_trajectory():
+    """Floor, walls and immovable objects as plain static rigid bodies (the default) against the same world with
+    every body a multibody: the same labels and trajectories to rounding (1e-9 m; measured up to 5e-13 m), push
+    after push, on the Figure 2 room and a procedural one."""
+    from benchmark.data.build import BuildConfig, scene_rng
+    from benchmark.labels.forces import sample_pushes
+    from benchmark.scenes.procedural import generate_scene
+
+    rooms = [load_scene(FIGURE2), generate_scene("proc-000003", scene_rng(0, "proc-000003").spawn(3)[0].spawn(2)[0])]
+    rng = np.random.default_rng(0)
+    for scene in rooms:
+        pushes = []
+        for obj in scene.objects:
+            if not obj.immovable:
+                direction = rng.normal(size=2)
+                direction /= np.linalg.norm(direction)
+                pushes.append((obj.id, obj.box.center, np.r_[direction * rng.uniform(0.1, 2.0), 0.0]))
+        results = []
+        for rigid in (True, False):
+            with Simulator(scene, PhysicsConfig(static_rigid_bodies=rigid)) as sim:
+                results.append([sim.push(o, p, j) for o, p, j in pushes[:12]])
+        assert len(results[0]) >= 4
+        for a, b in zip(*results):
+            np.testing.assert_array_equal(_labels(a), _labels(b))
+            assert a.ticks == b.ticks
+            np.testing.assert_allclose(a.position, b.position, rtol=0, atol=1e-9)

@@ -12,6 +12,8 @@ import json
 import numpy as np
 import pytest
 
+from conftest import few_outcomes
+
 from benchmark.cli.app import main
 from benchmark.data.build import BuildConfig, build_dataset, scene_rng
 from benchmark.data.format import LABEL_COLUMNS, load_pushes
@@ -25,7 +27,8 @@ SAMPLE = 24
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
     out = tmp_path_factory.mktemp("repro") / "ds"
-    build_dataset(ProceduralSource(scenes=SCENES), out, BuildConfig(seed=0), workers=1, progress=False)
+    build_dataset(ProceduralSource(scenes=SCENES), out, BuildConfig(seed=0, outcomes=few_outcomes()), workers=1,
+                  progress=False)
     return out, load_pushes(out)
 
 

@@ -13,6 +13,8 @@ import cv2
 import numpy as np
 import pytest
 
+from conftest import few_outcomes
+
 from benchmark.scenes.categories import PUSHED
 from benchmark.labels.directions import STOP, label_sequence
 from benchmark.labels.forces import ForceConfig, sample_pushes
@@ -460,10 +462,10 @@ def test_unknown_name_is_an_obstacle_never_pushed(tmp_path):
     rec = read_scene(folder)
     obj = rec.scene.object(5)
     assert obj.category == "flux_capacitor" and obj.category not in PUSHED and not obj.immovable
-    rows, _, counts = simulate_scene(load_images(rec), np.random.default_rng(0), BuildConfig(), "train")
+    rows, _, counts, _ = simulate_scene(load_images(rec), np.random.default_rng(0), BuildConfig(), "train")
     assert counts["objects"] == 7 and all(r["object_id"] != 5 for r in rows)
     # as the chair it is pushed
-    rows, _, _ = simulate_scene(load_images(read_scene(SCENE)), np.random.default_rng(0), BuildConfig(), "train")
+    rows, _, _, _ = simulate_scene(load_images(read_scene(SCENE)), np.random.default_rng(0), BuildConfig(), "train")
     assert any(r["object_id"] == 5 for r in rows)
 
 
@@ -493,7 +495,7 @@ def test_build_dataset_from_a_sunrgbd_root(tmp_path, procedural_root):
 
     source = SunRgbdSource(root, split_file=SPLIT)
     out = tmp_path / "ds"
-    manifest = build_dataset(source, out, BuildConfig(seed=0), workers=1, progress=False)
+    manifest = build_dataset(source, out, BuildConfig(seed=0, outcomes=few_outcomes()), workers=1, progress=False)
     rep = manifest["build_report"]
     assert manifest["source"] == "sunrgbd" and manifest["counts"]["scenes"] == 2
     assert rep["scenes_found"] == 3 and rep["scenes_read"] == 2
@@ -521,10 +523,9 @@ def test_a_build_with_several_workers_equals_one_worker(tmp_path, procedural_roo
     _, _, folders = procedural_root
     for f in folders:
         shutil.copytree(f, root / "procedural" / f.name)
-    one = build_dataset(SunRgbdSource(root, split_file=SPLIT), tmp_path / "one", BuildConfig(seed=0), workers=1,
-                        progress=False)
-    two = build_dataset(SunRgbdSource(root, split_file=SPLIT), tmp_path / "two", BuildConfig(seed=0), workers=2,
-                        progress=False)
+    config = BuildConfig(seed=0, outcomes=few_outcomes())
+    one = build_dataset(SunRgbdSource(root, split_file=SPLIT), tmp_path / "one", config, workers=1, progress=False)
+    two = build_dataset(SunRgbdSource(root, split_file=SPLIT), tmp_path / "two", config, workers=2, progress=False)
     assert one["counts"]["scenes"] == 3 and one["counts"]["pushes"] > 0
     assert two["checksum"] == one["checksum"] and two["scene_ids"] == one["scene_ids"]
     assert verify_dataset(tmp_path / "two", full=True)["checksum"] == one["checksum"]
@@ -536,7 +537,7 @@ def test_the_build_refuses_a_source_with_other_walls_than_its_physics(tmp_path, 
     _, _, folders = procedural_root
     source = SunRgbdSource(folders[0].parent, wall_thickness=0.2)
     with pytest.raises(DatasetError, match="wall_thickness"):
-        build_dataset(source, tmp_path / "ds", BuildConfig(seed=0), workers=1, progress=False)
+        build_dataset(source, tmp_path / "ds", BuildConfig(seed=0, outcomes=few_outcomes()), workers=1, progress=False)
 
 
 def test_cli_export_and_errors(tmp_path, capsys):
@@ -565,7 +566,7 @@ def test_cli_export_from_a_dataset_folder(tmp_path):
     from benchmark.sources import ProceduralSource
 
     ds = tmp_path / "ds"
-    build_dataset(ProceduralSource(scenes=1), ds, BuildConfig(seed=1), workers=1, progress=False)
+    build_dataset(ProceduralSource(scenes=1), ds, BuildConfig(seed=1, outcomes=few_outcomes()), workers=1, progress=False)
     out = tmp_path / "root"
     assert main(["data", "export-sunrgbd", str(ds), "--out", str(out)]) == 0
     a = load_scene(ds / "scenes" / "proc-000000" / "scene.json")

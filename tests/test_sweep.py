@@ -1,5 +1,5 @@
 """Sweeps: the exact-category held-out filter (data module and rule path), held-out and grid sweeps into a real
-SQLite MLflow store, skipping finished runs (same config and dataset checksum), resuming a killed one."""
+SQLite MLflow store, skipping finished runs (same config and dataset ID), resuming a killed one."""
 
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ from benchmark.errors import ConfigError
 from benchmark.inputs.config import InputConfig, seen_pushes
 from benchmark.sweep import run_one, run_sweep
 from benchmark.train.config import RunConfig, resolve_config
-from conftest import TINY_SEED, TINY_SIZE
+from conftest import TINY_SEED, TINY_SIZE, few_outcomes
 
 STOP = 17
 
@@ -58,12 +58,13 @@ def uri(empty_store, tmp_path) -> str:
 
 @pytest.fixture(scope="module")
 def other_dataset(tmp_path_factory):
-    """A second tiny dataset (4 of the same scenes: another table, another checksum)."""
+    """A second tiny dataset (4 of the same scenes: another table, another dataset ID)."""
     from benchmark.data.build import BuildConfig, build_dataset
     from benchmark.sources import ProceduralSource
 
     out = tmp_path_factory.mktemp("data_b") / "forscene-tiny-b"
-    build_dataset(ProceduralSource(scenes=4), out, BuildConfig(seed=TINY_SEED), workers=1, progress=False)
+    build_dataset(ProceduralSource(scenes=4), out, BuildConfig(seed=TINY_SEED, outcomes=few_outcomes()), workers=1,
+                  progress=False)
     return out
 
 
@@ -170,7 +171,7 @@ def test_grid_sweep_skips_what_is_finished_on_the_same_config_and_dataset(tiny_d
     assert [(o.status, o.run_id) for o in network_key.outcomes] == [("skipped", first.outcomes[0].run_id)]
     other_config = sweep(tiny_dataset, ["train_splits=[train, val]", "model_selection=false"], seeds=(0,))
     assert [o.status for o in other_config.outcomes] == ["ran"]
-    assert load_manifest(other_dataset)["checksum"] != load_manifest(tiny_dataset)["checksum"]
+    assert load_manifest(other_dataset)["dataset_id"] != load_manifest(tiny_dataset)["dataset_id"]
     other_data = sweep(other_dataset, seeds=(0,))
     assert [o.status for o in other_data.outcomes] == ["ran"]
     assert len({o.run_id for s in (first, other_config, other_data) for o in s.outcomes}) == 4
@@ -200,12 +201,12 @@ def test_the_sweep_resumes_an_unfinished_network_run_of_the_same_config(tiny_dat
     from benchmark.train.run import RunResult
 
     config = resolve_config("resnet_depth", "quick", {"seed": 2, "data": str(tiny_dataset)})
-    checksum = load_manifest(tiny_dataset)["checksum"]
+    checksum = load_manifest(tiny_dataset)["dataset_id"]
     tracker = Tracker(uri)
     ids = {}
     for seed in (2, 3):
         other = resolve_config("resnet_depth", "quick", {"seed": seed, "data": str(tiny_dataset)})
-        ids[seed] = tracker.start(tags={"forscene.model": "resnet_depth", "dataset.checksum": checksum})
+        ids[seed] = tracker.start(tags={"forscene.model": "resnet_depth", "dataset.id": checksum})
         tracker.log_params({**config_params(other), "n_train": 1})
         tracker.end("KILLED")
     calls, has_checkpoint = [], [True]
@@ -314,7 +315,8 @@ def test_a_finished_predicted_depth_run_is_skipped_until_a_newer_depth_run(tiny_
     done = resolve_config("resnet_depth", "quick", {"seed": 0, "data": str(tiny_dataset)},
                           ["depth=predicted", f"depth_model={first_depth}"])
     tracker = Tracker(uri)
-    finished = tracker.start(tags={"forscene.model": "resnet_depth", "dataset.checksum": checksum})
+    finished = tracker.start(tags={"forscene.model": "resnet_depth",
+                                   "dataset.id": load_manifest(tiny_dataset)["dataset_id"]})
     tracker.log_params({**config_params(done), "n_train": 1})  # what run_experiment records: the resolved id
     tracker.end("FINISHED")
     calls = []

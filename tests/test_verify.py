@@ -9,6 +9,8 @@ import shutil
 
 import pytest
 
+from conftest import few_outcomes
+
 from benchmark.cli.app import main
 from benchmark.data.build import BuildConfig, build_dataset
 from benchmark.data.verify import CACHE_NAME, verify_dataset
@@ -19,7 +21,8 @@ from benchmark.sources import ProceduralSource
 @pytest.fixture(scope="module")
 def pristine(tmp_path_factory):
     out = tmp_path_factory.mktemp("verify") / "ds"
-    build_dataset(ProceduralSource(scenes=2), out, BuildConfig(seed=0), workers=1, progress=False)
+    build_dataset(ProceduralSource(scenes=2), out, BuildConfig(seed=0, outcomes=few_outcomes()), workers=1,
+                  progress=False)
     return out
 
 
@@ -48,6 +51,7 @@ def test_an_untouched_dataset_verifies_and_its_checksum_is_the_files(dataset):
             if f.name != "metadata.json":
                 h.update(f"scenes/{sid}/{f.name}:{hashlib.sha256(f.read_bytes()).hexdigest()}\n".encode())
     h.update(f"pushes.parquet:{hashlib.sha256((dataset / 'pushes.parquet').read_bytes()).hexdigest()}\n".encode())
+    h.update(f"outcomes.parquet:{hashlib.sha256((dataset / 'outcomes.parquet').read_bytes()).hexdigest()}\n".encode())
     assert manifest["checksum"] == h.hexdigest()
     assert (dataset / CACHE_NAME).is_file()
     assert verify_dataset(dataset)["checksum"] == manifest["checksum"]  # the fast path agrees
@@ -104,7 +108,7 @@ def _forge_cache(dataset, rel, **fields):
 def test_the_fast_path_rehashes_only_files_whose_stamp_changed(dataset, counted, no_racy_window):
     verify_dataset(dataset, full=True)
     n_files = len(counted)
-    assert n_files == 2 * 6 + 1  # six files per shard and the table
+    assert n_files == 2 * 7 + 2  # seven files per shard, the push table and the outcome table
     counted.clear()
     verify_dataset(dataset)
     assert counted == []  # nothing changed: nothing hashed
@@ -166,7 +170,7 @@ def test_a_cache_of_another_build_or_an_older_format_is_ignored(dataset, counted
     (dataset / CACHE_NAME).write_text(json.dumps({"checksum": "x", "files": old}))  # size, mtime, sha256
     counted.clear()
     verify_dataset(dataset)
-    assert len(counted) == 2 * 6 + 1  # every file hashed again
+    assert len(counted) == 2 * 7 + 2  # every file hashed again
 
 
 def test_a_deleted_file_is_named(dataset):

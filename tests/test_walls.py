@@ -43,7 +43,9 @@ def measured():
     for dv, du in ((-1, 0), (1, 0), (0, -1), (0, 1)):
         smooth &= np.abs(res.depth[vv + dv, uu + du] - res.depth[vv, uu]) < 0.02
     wall = (depth > 0) & (hit[:, 2] > 0.05) & (hit[:, 2] < 2.55) & smooth & (res.instances[vv, uu] == 0)
-    with Simulator(scene, PhysicsConfig()) as sim:
+    # Bullet answers shape queries for multibodies only: the walls are built as such here (their geometry is the same
+    # either way; tests/test_physics.py checks that the body type changes no trajectory)
+    with Simulator(scene, PhysicsConfig(static_rigid_bodies=False)) as sim:
         boxes = []
         for body in sim.walls:  # the boxes as Bullet holds them: full extents, pose, quaternion (x, y, z, w)
             dims = np.array(sim.p.getCollisionShapeData(body, -1, physicsClientId=sim.client)[0][3])

@@ -26,12 +26,16 @@ def check_png_out(path, option: str) -> None:
 
 
 def cmd_data_build(args) -> int:
-    from benchmark.data.build import BuildConfig, build_dataset
+    from benchmark.data.build import DEFAULT_PRESET, PRESETS, BuildConfig, WriterSettings, build_dataset
 
     from benchmark.files.atomic import check_output_folder
 
     if args.scenes is not None and args.scenes < 1:
         raise UserError(f"--scenes: must be a positive integer, got {args.scenes}")
+    if args.seed < 0:
+        raise UserError(f"--seed: must be a non-negative integer, got {args.seed}")
+    if args.preset is not None and args.scenes is not None:
+        raise UserError("--preset and --scenes exclude each other (a preset is a scene count)")
     if args.workers < 1:
         raise UserError(f"--workers: must be a positive integer (1: build in this process), got {args.workers}")
     if args.engine == "ray":
@@ -40,12 +44,19 @@ def cmd_data_build(args) -> int:
         require_ray()  # a UserError saying how to install it
     args.out = args.out or f"data/forscene-{args.source}"
     check_output_folder(args.out, "--out")  # a file, or a folder we cannot write: refused before any work
-    config = BuildConfig(seed=args.seed)
+    if not 0 <= args.png_compression <= 9:
+        raise UserError(f"--png-compression: must be 0-9, got {args.png_compression}")
+    config = BuildConfig(seed=args.seed, writer=WriterSettings(parquet_compression=args.parquet_compression,
+                                                               png_compression=args.png_compression))
 
     if args.source == "procedural":
         from benchmark.sources import ProceduralSource
 
-        source = ProceduralSource(scenes=200 if args.scenes is None else args.scenes)
+        scenes = args.scenes if args.scenes is not None else PRESETS[args.preset or DEFAULT_PRESET]
+        if scenes < 3:
+            print(f"WARNING: {scenes} scene(s) cannot fill the three splits (the first three of every block of "
+                  "10 are one train, one val and one test scene); `run` needs a test split", flush=True)
+        source = ProceduralSource(scenes=scenes)
     elif args.source == "sunrgbd":
         if args.root is None:
             raise UserError("--source sunrgbd needs --root PATH (the SUN RGB-D folder)")
@@ -59,7 +70,8 @@ def cmd_data_build(args) -> int:
                              engine=args.engine, ray_address=args.ray_address)
     c = manifest["counts"]
     print(f"dataset {args.out}: {c['scenes']} scenes, {c['pushes']} pushes "
-          f"(by split {c['pushes_by_split']}), checksum {manifest['checksum'][:12]}")
+          f"(by split {c['pushes_by_split']}), dataset ID {manifest['dataset_id'][:12]} (file checksum "
+          f"{manifest['checksum'][:12]})")
     if "build_report" in manifest:
         print(json.dumps(manifest["build_report"], indent=1))
     return 0
@@ -86,9 +98,10 @@ def cmd_data_show(args) -> int:
 def cmd_simulate(args) -> int:
     import numpy as np
 
-    from benchmark.data.build import LabelConfig
-    from benchmark.labels.directions import describe, label_sequence
-    from benchmark.sim.physics import PhysicsConfig, Simulator
+    from benchmark.data.build import BuildConfig, OutcomeConfig, outcome_distribution
+    from benchmark.data.build import _label as label_of
+    from benchmark.labels.directions import describe
+    from benchmark.sim.physics import Simulator, free_space_scene
     from benchmark.scenes.model import load_scene
 
     scene = load_scene(args.scene)
@@ -97,12 +110,18 @@ def cmd_simulate(args) -> int:
     force = parse_vector(args.force, 3, "--force")
     if args.level < 1:
         raise UserError(f"--level: must be a positive integer, got {args.level}")
+    if args.samples < 0:
+        raise UserError(f"--samples: must be a non-negative integer, got {args.samples}")
+    if args.seed < 0:
+        raise UserError(f"--seed: must be a non-negative integer, got {args.seed}")
     impulse = np.asarray(force) * args.level
-    labels_cfg = LabelConfig()
-    with Simulator(scene, PhysicsConfig()) as sim:
-        traj = sim.push(obj.id, point, impulse)
+    config = BuildConfig(seed=args.seed)
+    labels_cfg = config.labels
+    with Simulator(scene, config.physics) as sim:
+        traj = sim.push(obj.id, point, impulse, events=True)
         velocities = traj.sampled_velocities(labels_cfg.sample_ticks)
-        labels = label_sequence(velocities, labels_cfg.stop_speed)
+        labels = label_of(traj, config)
+        ev = traj.events
         result = {
             "scene": scene.scene_id, "object": obj.id, "category": obj.category, "static": obj.immovable,
             "unstable_while_settling": obj.id in sim.unstable,
@@ -112,7 +131,25 @@ def cmd_simulate(args) -> int:
             "velocities": velocities.round(6).tolist(),
             "labels": labels.tolist(), "names": describe(labels),
             "final_position": traj.position[-1].round(6).tolist() if traj.ticks else None,
+            "events": {"moved": ev.moved, "displacement_m": round(ev.displacement_m, 6),
+                       "touched_wall": ev.touched_wall, "touched_objects": list(ev.touched_objects),
+                       "fell": ev.fell, "toppled": ev.toppled, "max_tilt_deg": round(ev.max_tilt_deg, 3)},
         }
+    if not obj.immovable:
+        free, offset = free_space_scene(scene, obj.id)
+        with Simulator(free, config.physics) as alone:
+            free_labels = label_of(alone.push(obj.id, np.asarray(point) + offset, impulse), config)
+        result["free_space_labels"] = free_labels.tolist()
+        result["scene_decided"] = bool((free_labels != labels).any())
+    if args.samples:
+        from dataclasses import replace
+
+        config = replace(config, outcomes=replace(OutcomeConfig(), samples=args.samples))
+        rng = np.random.default_rng(np.random.SeedSequence([args.seed, 1]))
+        dist = outcome_distribution(scene, [(obj.id, np.asarray(point, float), impulse)], rng, config)[0]
+        result["outcomes"] = {"samples": args.samples, "noise": config.outcomes.noise.to_dict(), "seed": args.seed,
+                              "sequences": [{"labels": list(k), "names": describe(np.array(k)), "share": n / args.samples}
+                                            for k, n in sorted(dist.items(), key=lambda kv: (-kv[1], kv[0]))]}
     try:
         text = json.dumps(result, indent=1, allow_nan=False)  # valid JSON or an error, never NaN
     except ValueError:
@@ -128,10 +165,13 @@ def add_parsers(sub) -> None:
     dsub = data.add_subparsers(dest="data_command", required=True)
     b = dsub.add_parser("build", help="build (or resume) a dataset")
     b.add_argument("--source", choices=["procedural", "sunrgbd"], default="procedural")
+    b.add_argument("--preset", choices=("standard", "small", "tiny"), default=None,
+                   help="procedural: standard (960 scenes, the reference dataset, the default), small (100), tiny (10: "
+                        "every split, seconds)")
     b.add_argument("--scenes", type=int, default=None,
-                   help="procedural: number of scenes (default 200); sunrgbd: at most this many (default all)")
-    b.add_argument("--seed", type=int, default=0)
-    b.add_argument("--workers", type=int, default=2)
+                   help="procedural: number of scenes instead of a preset; sunrgbd: at most this many (default all)")
+    b.add_argument("--seed", type=int, default=0, help="seed of the scenes, pushes and noise draws (default 0)")
+    b.add_argument("--workers", type=int, default=2, help="processes (default 2)")
     b.add_argument("--engine", choices=("local", "ray"), default="local",
                    help="local: --workers processes here (default); ray: each scene a Ray task (pip install -e '.[ray]')")
     b.add_argument("--ray-address", default=None, metavar="ADDR|auto",
@@ -139,6 +179,10 @@ def add_parsers(sub) -> None:
     b.add_argument("--out", default=None, help="dataset folder (default data/forscene-<source>)")
     b.add_argument("--root", default=None, help="sunrgbd: the SUN RGB-D root folder")
     b.add_argument("--split-file", default=None, help="sunrgbd: allsplit.mat (default: look under the root)")
+    b.add_argument("--parquet-compression", choices=("snappy", "zstd", "gzip", "none"), default="snappy",
+                   help="how the tables are encoded (changes the checksum, never the dataset ID; default snappy)")
+    b.add_argument("--png-compression", type=int, default=3, metavar="0-9",
+                   help="zlib level of the PNGs (changes the checksum, never the dataset ID; default 3)")
     b.add_argument("--quiet", action="store_true", help="no progress bar")
     b.set_defaults(func=cmd_data_build)
     i = dsub.add_parser("info", help="counts and histograms of a dataset")
@@ -158,10 +202,17 @@ def add_parsers(sub) -> None:
 
     cli_sunrgbd.add_parsers(dsub)
 
-    sim = sub.add_parser("simulate", help="push one object of a scene JSON and print the motion")
-    sim.add_argument("--scene", required=True)
-    sim.add_argument("--object", required=True, type=int)
+    sim = sub.add_parser("simulate", help="push one object of a scene JSON and print the motion",
+                         description="Push one object of a scene JSON with the dataset's physics and print, as JSON, "
+                                     "the trajectory's samples, the label, the events, the free-space label and, "
+                                     "with --samples K, the outcome distribution under the perception-limit noise.")
+    sim.add_argument("--scene", required=True, help="a scene JSON (a dataset's scenes/<id>/scene.json)")
+    sim.add_argument("--object", required=True, type=int, help="the id of the object to push")
     sim.add_argument("--point", required=True, help="X,Y,Z impact point, world metres")
     sim.add_argument("--force", required=True, help="FX,FY,FZ impulse, N s (multiplied by --level)")
-    sim.add_argument("--level", type=int, default=1)
+    sim.add_argument("--level", type=int, default=1, help="magnitude level: the impulse is multiplied by it (default 1)")
+    sim.add_argument("--samples", type=int, default=0, metavar="K",
+                     help="also re-simulate K times under the perception-limit noise and print the outcome "
+                          "distribution (default 0: none)")
+    sim.add_argument("--seed", type=int, default=0, help="seed of the noise draws of --samples (default 0)")
     sim.set_defaults(func=cmd_simulate)

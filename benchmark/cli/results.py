@@ -74,7 +74,7 @@ def add_parsers(sub) -> None:
     h.set_defaults(func=cmd_sweep_held_out)
 
     lb = sub.add_parser("leaderboard", help="tables and plots of every finished run in MLflow, per dataset",
-                        description="Read the finished runs from MLflow, group them by dataset checksum and format "
+                        description="Read the finished runs from MLflow, group them by dataset ID and format "
                                     "version, and write leaderboard.md / .csv / .html, held_out.csv and plots; "
                                     "logged as an MLflow artifact.")
     lb.add_argument("--tracking-uri", default=None, help="MLflow store (default: $MLFLOW_TRACKING_URI or sqlite:///runs/mlflow.db)")
@@ -82,9 +82,18 @@ def add_parsers(sub) -> None:
     lb.add_argument("--out", default="runs/leaderboard", help="output folder (default: runs/leaderboard)")
     lb.add_argument("--check", default=None, metavar="EXPECTED.csv",
                     help="compare with an expected-numbers file; exit 1 on a number outside its tolerance")
-    lb.add_argument("--data", default=None, help="only the runs of this dataset folder (its checksum; default: every dataset)")
+    lb.add_argument("--data", default=None, help="only the runs of this dataset folder (its dataset ID; default: every dataset)")
     lb.add_argument("--reference", default=None, help="the paper's numbers (default: benchmark/reference.yaml, shipped with the package)")
     lb.add_argument("--no-log", action="store_true", help="do not record the outputs as an MLflow run")
+    lb.add_argument("--records", default=None, metavar="DIR",
+                    help="read the runs from committed results records (e.g. leaderboards/results) instead of MLflow")
+    lb.add_argument("--export-records", default=None, metavar="DIR",
+                    help="write a results record and its predictions per run of --data's dataset under DIR")
+    lb.add_argument("--rescore", default=None, metavar="DATA",
+                    help="re-score every record of DATA's dataset ID with today's evaluator against DATA; exit 1 "
+                         "naming each record whose recorded metric differs (or when none is of DATA's ID)")
+    lb.add_argument("--rerun-rules", action="store_true",
+                    help="with --rescore: also fit every rule row again and require the committed predictions")
     lb.set_defaults(func=cmd_leaderboard)
 
     sm = sub.add_parser("submit", help="score an outside method's predictions file and record it for the leaderboard",
@@ -206,12 +215,25 @@ def cmd_leaderboard(args) -> int:
 
     checksum = None
     if args.data:
-        from benchmark.data.format import load_manifest
+        from benchmark.data.format import dataset_key, load_manifest
 
-        checksum = load_manifest(args.data)["checksum"]
-    _reap(args)
-    groups, written, run_id = make_leaderboard(_uri(args), args.out, reference_path=args.reference,
-                                               log=not args.no_log, checksum=checksum)
+        checksum = dataset_key(load_manifest(args.data))
+    if args.export_records and (args.records or checksum is None):
+        raise UserError("--export-records writes the runs of one dataset from an MLflow store: give --data DIR, "
+                        "not --records")
+    if args.rerun_rules and not args.rescore:
+        raise UserError("--rerun-rules goes with --rescore DATA")
+    records = None
+    if args.records:
+        from benchmark.results import load_records
+
+        records = load_records(args.records)
+    else:
+        _reap(args)
+    uri = f"committed records {args.records}" if args.records else _uri(args)
+    groups, written, run_id = make_leaderboard(uri, args.out, reference_path=args.reference,
+                                               log=not (args.no_log or args.records), dataset_id=checksum,
+                                               records=records)
     for g in groups:
         print(f"dataset {g.name} ({g.format_version}, {g.source}, {g.n_test} test pushes): test %, mean ± std over runs")
         if g.zoo is not None and not g.zoo.empty:
@@ -221,13 +243,34 @@ def cmd_leaderboard(args) -> int:
     if not groups:
         print("no finished runs with test metrics in the store")
     print(f"wrote {len(written)} files to {args.out}" + (f" (MLflow run {run_id})" if run_id else ""))
+    status = 0
+    if args.export_records:
+        from benchmark.leaderboard import newest_per_seed
+        from benchmark.results import export_records
+
+        paths = export_records(newest_per_seed([r for g in groups for r in g.records]), args.export_records)
+        print(f"exported {len(paths) // 2} results records to {args.export_records}")
+    if args.rescore:
+        from benchmark.leaderboard import newest_per_seed
+        from benchmark.results import rescore
+
+        failures, n = rescore(newest_per_seed(records if records is not None else [r for g in groups
+                                                                                   for r in g.records]),
+                              args.rescore, rerun_rules=args.rerun_rules)
+        for f in failures:
+            print(f"RESCORE FAILED: {f}")
+        print(f"rescore: {n} records of dataset {args.rescore}: "
+              + (f"FAILED, {len(failures)} differences" if failures else
+                 "all re-scored metrics equal the recorded ones" + (" and every re-fitted rule predicts the same"
+                                                                     if args.rerun_rules else "")))
+        status = EXIT_FAILED if failures else status
     if args.check:
         failures = check(groups, args.check)
         for f in failures:
             print(f"CHECK FAILED: {f}")
         print(f"check {args.check}: {'FAILED, ' + str(len(failures)) + ' numbers' if failures else 'all numbers within tolerance'}")
-        return EXIT_FAILED if failures else 0
-    return 0
+        status = EXIT_FAILED if failures else status
+    return status
 
 
 # ----------------------------------------------------------------------------------------------- submit

@@ -12,22 +12,34 @@ import json
 import os
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
-from benchmark.data.format import (FORMAT_VERSION, LABEL_COLUMNS, PUSH_COLUMNS, dataset_checksum, package_versions,
-                                   read_shard_metadata, sha256_file, table_content_digest, typed_table)
+from benchmark.data.format import (FORMAT_VERSION, FREE_LABEL_COLUMNS, LABEL_COLUMNS, OUTCOME_COLUMNS, PUSH_COLUMNS,
+                                   dataset_checksum, dataset_id, package_versions, read_shard_metadata, sha256_file,
+                                   shard_content_digest, table_content_digest, typed_outcomes, typed_table)
 from benchmark.errors import DatasetError
 from benchmark.files.atomic import atomic_folder, atomic_path, clean_stale_temporaries, write_bytes, write_json
 from benchmark.files.images import write_png
-from benchmark.labels.directions import DEFAULT_STOP_SPEED, DIRECTIONS, NUM_CLASSES, SAMPLE_TICKS, SEQUENCE_LENGTH, STOP
-from benchmark.labels.forces import ForceConfig
+from benchmark.labels.directions import (DEFAULT_STOP_SPEED, DIRECTIONS, NUM_CLASSES, SAMPLE_TICKS, SEQUENCE_LENGTH,
+                                         STOP, label_sequence, sequence_length)
+from benchmark.labels.forces import ForceConfig, sample_pushes
+from benchmark.scenes.categories import PUSHED
 from benchmark.scenes.model import SceneImages
 from benchmark.sources import SceneSource
 from benchmark.scenes.splits import stable_hash
-from benchmark.sim.physics import PhysicsConfig
+from benchmark.sim.noise import Noise, carry_point, perturb_scene
+from benchmark.sim.physics import PhysicsConfig, Simulator, event_conventions, free_space_scene
+
+
+# Presets of the procedural source: scene counts. ``standard`` is the reference dataset (``make run`` builds it;
+# the committed results are keyed to its dataset ID): 96 blocks of 10 scenes, over 10,000 test pushes, so the
+# 95 % interval of a 40 % score is about +-1 point. ``tiny`` is one block (every split has scenes) for tests and
+# first tries; ``small`` ten blocks.
+PRESETS = {"standard": 960, "small": 100, "tiny": 10}
+DEFAULT_PRESET = "standard"
 
 
 @dataclass(frozen=True)
@@ -36,12 +48,43 @@ class LabelConfig:
     sample_ticks: tuple[int, ...] = SAMPLE_TICKS  # ticks at whose end the velocity is sampled
 
 
+# The perception limit of the outcome distributions (docs/dataset.md, "Outcome distributions"): 1 cm of box
+# centre, 1.5 deg of yaw, 2.5 % of horizontal size. 1 cm is under the depth noise of a Kinect-class sensor at
+# 2-3 m and about 2 pixels at 3 m for the 520 px focal length of SUN RGB-D's cameras.
+PERCEPTION_NOISE = Noise(centre_m=0.01, yaw_deg=1.5, size=0.025)
+
+
+@dataclass(frozen=True)
+class OutcomeConfig:
+    """The outcome distribution of every push of ``splits``: ``samples`` re-simulations, each in the scene with
+    every box perturbed by one draw of ``noise`` (:mod:`benchmark.sim.noise`), the impact point carried along."""
+
+    samples: int = 16  # K re-simulations per push (docs/dataset.md: how K was chosen)
+    noise: Noise = PERCEPTION_NOISE
+    splits: tuple[str, ...] = ("val", "test")
+
+    def to_dict(self) -> dict:
+        return {"samples": self.samples, "noise": self.noise.to_dict(), "splits": list(self.splits)}
+
+
+@dataclass(frozen=True)
+class WriterSettings:
+    """How the files are encoded: changes their bytes (the checksum), never their content (the dataset ID), so it
+    is not part of the build digest."""
+
+    parquet_compression: str = "snappy"  # snappy | zstd | gzip | none
+    parquet_row_group_size: int | None = None
+    png_compression: int = 3  # OpenCV's IMWRITE_PNG_COMPRESSION, 0-9
+
+
 @dataclass
 class BuildConfig:
     seed: int = 0
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)
     forces: ForceConfig = field(default_factory=ForceConfig)
     labels: LabelConfig = field(default_factory=LabelConfig)
+    outcomes: OutcomeConfig = field(default_factory=OutcomeConfig)
+    writer: WriterSettings = field(default_factory=WriterSettings)  # not in to_dict: encoding, not content
 
     def to_dict(self) -> dict:
         return {
@@ -49,6 +92,7 @@ class BuildConfig:
             "physics": asdict(self.physics),
             "forces": asdict(self.forces),
             "labels": {"stop_speed": self.labels.stop_speed, "sample_ticks": list(self.labels.sample_ticks)},
+            "outcomes": self.outcomes.to_dict(),
         }
 
 
@@ -67,28 +111,81 @@ def scene_rng(seed: int, scene_id: str) -> np.random.Generator:
 
 
 # ---- one worker: one scene -> one shard ------------------------------------------------------------------
+def _push_row(scene, obj, push, box2d, split: str, traj, labels, free_labels, config: BuildConfig) -> dict:
+    ev = traj.events
+    return {
+        "push_id": f"{scene.scene_id}/{obj.id}/{push.point_index}/{push.level}",
+        "scene_id": scene.scene_id, "object_id": obj.id, "category": obj.category, "split": split,
+        "image_width": scene.camera.width, "image_height": scene.camera.height,
+        "box_x0": box2d[0], "box_y0": box2d[1], "box_x1": box2d[2], "box_y1": box2d[3],
+        "impact_u": push.pixel[0], "impact_v": push.pixel[1],
+        "impact_x": push.point[0], "impact_y": push.point[1], "impact_z": push.point[2],
+        "force_x": push.impulse[0], "force_y": push.impulse[1], "force_z": push.impulse[2],
+        "azimuth_deg": push.azimuth_deg, "level": push.level, "n_levels": config.forces.levels,
+        "point_index": push.point_index,
+        **{c: int(v) for c, v in zip(LABEL_COLUMNS, labels)},
+        "seq_len": int(sequence_length(labels)), "ticks": traj.ticks, "rested": traj.rested,
+        "velocities": traj.sampled_velocities(config.labels.sample_ticks).reshape(-1).tolist(),
+        "moved": ev.moved, "displacement_m": ev.displacement_m, "touched_wall": ev.touched_wall,
+        "touched_object": bool(ev.touched_objects), "touched_objects": ",".join(str(i) for i in ev.touched_objects),
+        "fell": ev.fell, "toppled": ev.toppled, "max_tilt_deg": ev.max_tilt_deg,
+        **{c: int(v) for c, v in zip(FREE_LABEL_COLUMNS, free_labels)},
+        "scene_decided": bool((np.asarray(labels) != np.asarray(free_labels)).any()),
+        "n_outcomes": 0,
+    }
+
+
+def _label_physics(config: BuildConfig) -> PhysicsConfig:
+    """The build's physics, stopped at the last sample tick: for a simulation only its label is read from."""
+    return replace(config.physics, max_ticks=min(config.physics.max_ticks, max(config.labels.sample_ticks)))
+
+
+def _label(traj, config: BuildConfig) -> np.ndarray:
+    return label_sequence(traj.sampled_velocities(config.labels.sample_ticks), config.labels.stop_speed)
+
+
+def outcome_distribution(scene, pushes: list, rng: np.random.Generator, config: BuildConfig) -> list[dict[tuple, int]]:
+    """For each ``(object_id, point, impulse)`` of ``pushes``: {label sequence: count} over ``samples``
+    re-simulations, each in the scene perturbed by one draw of the noise (all pushes of a draw share it).
+
+    The re-simulations stop at the last sample tick: the label reads nothing later (tests/test_outcomes.py
+    checks that this changes no label)."""
+    oc = config.outcomes
+    physics = _label_physics(config)
+    counts: list[dict[tuple, int]] = [{} for _ in pushes]
+    for draw in rng.spawn(oc.samples):
+        noisy, moved = perturb_scene(scene, draw, oc.noise)
+        with Simulator(noisy, physics) as sim:
+            for i, (object_id, point, impulse) in enumerate(pushes):
+                if object_id in moved:
+                    point = carry_point(point, *moved[object_id])
+                key = tuple(int(v) for v in _label(sim.push(object_id, point, impulse), config))
+                counts[i][key] = counts[i].get(key, 0) + 1
+    return counts
+
+
 def simulate_scene(images: SceneImages, rng: np.random.Generator, config: BuildConfig, split: str,
-                   timings: dict | None = None) -> tuple[list[dict], dict, dict]:
-    """Settle the scene, push every visible movable object of the 50 categories; rows, trajectories, counts.
+                   timings: dict | None = None, outcome_rng: np.random.Generator | None = None):
+    """Settle the scene, push every visible movable object of the 50 categories (events recorded), label each
+    push in free space, and for the splits of ``config.outcomes`` sample the outcome distributions.
 
-    ``timings``, if given, accumulates seconds spent pushing (``push_s``) and the number of pushes.
-    """
-    from benchmark.scenes.categories import PUSHED
-    from benchmark.labels.directions import label_sequence, sequence_length
-    from benchmark.labels.forces import sample_pushes
-    from benchmark.sim.physics import Simulator
-
+    Returns (rows, trajectories, counts, outcome rows). ``outcome_rng``: the stream of the noise draws (default:
+    spawned from ``rng`` after the pushes are drawn). ``timings``, if given, accumulates seconds spent pushing
+    (``push_s``), in free space (``free_s``), sampling outcomes (``outcomes_s``) and the number of pushes."""
     scene = images.scene
     rows: list[dict] = []
     trajectories: dict[str, np.ndarray] = {}
+    pushed: list[tuple] = []  # (object_id, point, impulse) per row, for the outcome distributions
     counts = {"objects": len(scene.objects), "pushable": 0, "unstable": 0, "invisible": 0, "not_chosen": 0,
               "pushes": 0}
+    timings = {} if timings is None else timings
     ys, xs = np.nonzero(images.instances)
     ids = images.instances[ys, xs]
     order = np.argsort(ids, kind="stable")
     ids, pixels = ids[order], np.stack([xs[order], ys[order]], axis=1)
     starts = np.searchsorted(ids, [o.id for o in scene.objects], side="left")
     ends = np.searchsorted(ids, [o.id for o in scene.objects], side="right")
+    label_physics = _label_physics(config)  # free-space labels read nothing after the last sample tick
     with Simulator(scene, config.physics) as sim:
         candidates = []
         for obj, s, e in zip(scene.objects, starts, ends):
@@ -112,37 +209,38 @@ def simulate_scene(images: SceneImages, rng: np.random.Generator, config: BuildC
                 continue
             # The 2D box: annotated (SUN RGB-D), else the tight box of the visible pixels (x1, y1 exclusive).
             box2d = obj.box2d if obj.box2d is not None else np.r_[visible.min(axis=0), visible.max(axis=0) + 1]
-            for push in pushes:
-                t0 = time.perf_counter()
-                traj = sim.push(obj.id, push.point, push.impulse)
-                if timings is not None:
-                    timings["push_s"] = timings.get("push_s", 0.0) + time.perf_counter() - t0
-                    timings["pushes"] = timings.get("pushes", 0) + 1
-                velocities = traj.sampled_velocities(config.labels.sample_ticks)
-                labels = label_sequence(velocities, config.labels.stop_speed)
-                push_id = f"{scene.scene_id}/{obj.id}/{push.point_index}/{push.level}"
-                rows.append({
-                    "push_id": push_id, "scene_id": scene.scene_id, "object_id": obj.id,
-                    "category": obj.category, "split": split,
-                    "image_width": scene.camera.width, "image_height": scene.camera.height,
-                    "box_x0": box2d[0], "box_y0": box2d[1], "box_x1": box2d[2], "box_y1": box2d[3],
-                    "impact_u": push.pixel[0], "impact_v": push.pixel[1],
-                    "impact_x": push.point[0], "impact_y": push.point[1], "impact_z": push.point[2],
-                    "force_x": push.impulse[0], "force_y": push.impulse[1], "force_z": push.impulse[2],
-                    "azimuth_deg": push.azimuth_deg, "level": push.level, "n_levels": config.forces.levels,
-                    "point_index": push.point_index,
-                    **{c: int(v) for c, v in zip(LABEL_COLUMNS, labels)},
-                    "seq_len": int(sequence_length(labels)), "ticks": traj.ticks, "rested": traj.rested,
-                    "velocities": velocities.reshape(-1).tolist(),
-                })
-                key = push_id.replace("/", ":")
+            t0 = time.perf_counter()
+            trajs = [sim.push(obj.id, push.point, push.impulse, events=True) for push in pushes]
+            t1 = time.perf_counter()
+            free, offset = free_space_scene(scene, obj.id)
+            with Simulator(free, label_physics) as alone:
+                free_labels = [_label(alone.push(obj.id, push.point + offset, push.impulse), config)
+                               for push in pushes]
+            timings["push_s"] = timings.get("push_s", 0.0) + t1 - t0
+            timings["free_s"] = timings.get("free_s", 0.0) + time.perf_counter() - t1
+            timings["pushes"] = timings.get("pushes", 0) + len(pushes)
+            for push, traj, free_label in zip(pushes, trajs, free_labels):
+                row = _push_row(scene, obj, push, box2d, split, traj, _label(traj, config), free_label, config)
+                rows.append(row)
+                pushed.append((obj.id, push.point, push.impulse))
+                key = row["push_id"].replace("/", ":")
                 trajectories[f"{key}:position"] = traj.position.astype(np.float32)
                 trajectories[f"{key}:orientation"] = traj.orientation.astype(np.float32)
                 trajectories[f"{key}:linear_velocity"] = traj.linear_velocity.astype(np.float32)
                 trajectories[f"{key}:angular_velocity"] = traj.angular_velocity.astype(np.float32)
         counts["ignored_overlapping_pairs"] = len(sim.ignored_pairs)
     counts["pushes"] = len(rows)
-    return rows, trajectories, counts
+    outcomes: list[dict] = []
+    if rows and split in config.outcomes.splits and config.outcomes.samples > 0:
+        t0 = time.perf_counter()
+        dists = outcome_distribution(scene, pushed, outcome_rng if outcome_rng is not None else rng.spawn(1)[0],
+                                     config)
+        timings["outcomes_s"] = timings.get("outcomes_s", 0.0) + time.perf_counter() - t0
+        for row, dist in zip(rows, dists):
+            row["n_outcomes"] = config.outcomes.samples
+            for seq, n in sorted(dist.items(), key=lambda kv: (-kv[1], kv[0])):  # most frequent first
+                outcomes.append({"push_id": row["push_id"], **dict(zip(LABEL_COLUMNS, seq)), "count": n})
+    return rows, trajectories, counts, outcomes
 
 
 def build_shard(source: SceneSource, scene_id: str, config: BuildConfig, out: Path, digest: str,
@@ -154,13 +252,14 @@ def build_shard(source: SceneSource, scene_id: str, config: BuildConfig, out: Pa
     import pandas as pd
 
     rng = scene_rng(config.seed, scene_id)
-    load_rng, force_rng = rng.spawn(2)
+    load_rng, force_rng, outcome_rng = rng.spawn(3)
     t0 = time.perf_counter()
     images = source.load(scene_id, load_rng)
     t1 = time.perf_counter()
     split = source.split_of(scene_id, config.seed)
-    rows, trajectories, counts = simulate_scene(images, force_rng, config, split, timings)
+    rows, trajectories, counts, outcomes = simulate_scene(images, force_rng, config, split, timings, outcome_rng)
     t2 = time.perf_counter()
+    writer = config.writer
 
     final = out / "scenes" / scene_id
     scene = images.scene
@@ -174,17 +273,23 @@ def build_shard(source: SceneSource, scene_id: str, config: BuildConfig, out: Pa
             if images.rgb_bytes is not None:
                 write_bytes(tmp / rgb_name, images.rgb_bytes)
             else:
-                write_png(tmp / rgb_name, images.rgb)
+                write_png(tmp / rgb_name, images.rgb, writer.png_compression)
             depth_mm = np.clip(np.round(np.nan_to_num(images.depth) * 1000.0), 0, 65535).astype(np.uint16)
-            write_png(tmp / "depth.png", depth_mm)
-            write_png(tmp / "instances.png", images.instances.astype(np.uint16))
+            write_png(tmp / "depth.png", depth_mm, writer.png_compression)
+            write_png(tmp / "instances.png", images.instances.astype(np.uint16), writer.png_compression)
             scene.save(tmp / "scene.json")
             table = typed_table(pd.DataFrame(rows, columns=PUSH_COLUMNS))
-            table.to_parquet(tmp / "pushes.parquet", index=False)
+            _to_parquet(table, tmp / "pushes.parquet", writer)
+            _to_parquet(typed_outcomes(pd.DataFrame(outcomes, columns=OUTCOME_COLUMNS)), tmp / "outcomes.parquet",
+                        writer)
             np.savez_compressed(tmp / "trajectories.npz", **trajectories)
             files = {p.name: sha256_file(p) for p in sorted(tmp.iterdir())}
+            copied = [rgb_name] if images.rgb_bytes is not None else []  # source bytes, not our encoding
             meta = {"scene_id": scene_id, "split": split, "seed": config.seed, "build_digest": digest,
-                    "format": FORMAT_VERSION, "counts": counts, "files": files}
+                    "format": FORMAT_VERSION, "pybullet": package_versions().get("pybullet"), "counts": counts,
+                    "files": files, "copied": copied,
+                    # what the shard says, read back from the files written (benchmark.data.format)
+                    "content_sha256": shard_content_digest(tmp, tuple(copied))}
             write_json(tmp / "metadata.json", meta)
     except FileExistsError:  # a concurrent or earlier identical shard: keep the one in place
         meta = read_shard_metadata(final)
@@ -196,6 +301,11 @@ def build_shard(source: SceneSource, scene_id: str, config: BuildConfig, out: Pa
             timings[key] = timings.get(key, 0.0) + seconds
         timings["scenes"] = timings.get("scenes", 0) + 1
     return meta
+
+
+def _to_parquet(table, path: Path, writer: WriterSettings) -> None:
+    compression = None if writer.parquet_compression == "none" else writer.parquet_compression
+    table.to_parquet(path, index=False, compression=compression, row_group_size=writer.parquet_row_group_size)
 
 
 # ---- the builder: fan out, resume, gather ------------------------------------------------------------------
@@ -281,9 +391,15 @@ def build_dataset(source: SceneSource, out: str | os.PathLike, config: BuildConf
     ids = source.scene_ids()
     done: dict[str, dict] = {}
     todo = []
+    here = package_versions().get("pybullet")
     for sid in ids:
         meta = read_shard_metadata(scenes_dir / sid)
         if meta is not None and meta.get("build_digest") == digest:
+            if meta.get("pybullet") != here:  # its pushes were simulated by another Bullet: not mixed in
+                raise DatasetError(f"{scenes_dir / sid / 'metadata.json'}: field 'pybullet' is "
+                                   f"{meta.get('pybullet')!r}, this environment has pybullet {here!r}: a resumed "
+                                   "build would mix two simulators' labels; install that version (constraints.txt) "
+                                   "or choose another --out")
             done[sid] = meta
         elif (scenes_dir / sid).exists():
             raise DatasetError(f"{scenes_dir / sid}: shard of another build (field 'build_digest'); choose another --out")
@@ -318,22 +434,33 @@ def gather(source: SceneSource, out: Path, config: BuildConfig, digest: str, met
     """Concatenate the shards' tables in scene order, then write the manifest (last)."""
     import pandas as pd
 
-    tables = [pd.read_parquet(out / "scenes" / m["scene_id"] / "pushes.parquet") for m in metas]
-    table = pd.concat(tables, ignore_index=True) if tables else typed_table(pd.DataFrame(columns=PUSH_COLUMNS))
+    def concat(name: str, columns, typed):
+        tables = [pd.read_parquet(out / "scenes" / m["scene_id"] / name) for m in metas]
+        tables = [t for t in tables if len(t)] or [typed(pd.DataFrame(columns=columns))]
+        return pd.concat(tables, ignore_index=True)
+
+    table = concat("pushes.parquet", PUSH_COLUMNS, typed_table)
+    outcomes = concat("outcomes.parquet", OUTCOME_COLUMNS, typed_outcomes)
     clean_stale_temporaries(out)
-    with atomic_path(out / "pushes.parquet") as tmp:
-        table.to_parquet(tmp, index=False)
-    table_sha256 = sha256_file(out / "pushes.parquet")
-    checksum = dataset_checksum([(m["scene_id"], m["files"]) for m in metas], table_sha256)
+    for name, frame in (("pushes.parquet", table), ("outcomes.parquet", outcomes)):
+        with atomic_path(out / name) as tmp:
+            _to_parquet(frame, tmp, config.writer)
+    table_sha256, outcomes_sha256 = sha256_file(out / "pushes.parquet"), sha256_file(out / "outcomes.parquet")
+    checksum = dataset_checksum([(m["scene_id"], m["files"]) for m in metas], table_sha256, outcomes_sha256)
+    table_content = table_content_digest(table)
+    outcomes_content = table_content_digest(outcomes, OUTCOME_COLUMNS)
+    identity = dataset_id([(m["scene_id"], m["content_sha256"]) for m in metas], table_content, outcomes_content)
 
     totals: dict[str, int] = {}
     for m in metas:
         for k, v in m["counts"].items():
             totals[k] = totals.get(k, 0) + v
+    params = source.params()
     manifest = {
         "format_version": FORMAT_VERSION,
+        "dataset_id": identity,  # what the dataset says (benchmark.data.format): the name every result uses
         "source": source.name,
-        "source_params": source.params(),
+        "source_params": params,
         "seed": config.seed,
         "build": config.to_dict(),
         "build_digest": digest,
@@ -342,9 +469,9 @@ def gather(source: SceneSource, out: Path, config: BuildConfig, digest: str, met
             "stop_class": STOP,
             "sequence_length": SEQUENCE_LENGTH,
             "directions": DIRECTIONS.round(12).tolist(),
-            "convention": "REFERENCE.md: 0-7 horizontal azimuth 0..315 (0 = +x, 90 = +y away from camera, CCW from "
-                          "above), 8-15 same azimuths 45 deg below horizontal, 16 down, 17 stop; largest cosine; "
-                          "speed < stop_speed -> stop; ends at first stop; padded with stop",
+            "convention": "docs/conventions.md: 0-7 horizontal azimuth 0..315 (0 = +x, 90 = +y away from camera, "
+                          "CCW from above), 8-15 same azimuths 45 deg below horizontal, 16 down, 17 stop; largest "
+                          "cosine; speed < stop_speed -> stop; ends at first stop; padded with stop",
             "stop_speed": config.labels.stop_speed,
             "sample_ticks": list(config.labels.sample_ticks),
         },
@@ -354,11 +481,21 @@ def gather(source: SceneSource, out: Path, config: BuildConfig, digest: str, met
             "impulse": "applied before tick 1 as an instantaneous momentum change at the impact point",
             "force_image": "Gaussian sigma 5 px at source resolution at the impact pixel; hue = azimuth, "
                            "saturation = 0.2 + 0.8 * clip(log(|J| / 0.04 N s) / log(3.6 / 0.04), 0, 1), value = blob",
-            "split": (f"hash of (seed, scene_id) in shares {source.params().get('split_shares')}"
-                      if source.name != "sunrgbd" else source.params().get("split_rule", "")),
+            "split": (f"blocks of {sum(params['split_block'].values())} consecutive scenes holding "
+                      f"{params['split_block']} each, the first three one of each split, in a seeded order "
+                      "(benchmark.scenes.splits.block_pattern)" if "split_block" in params
+                      else params.get("split_rule", "")),
             "walls": "slabs behind each layout segment, inside = the floor polygon side; convex corners closed, "
                      "reflex corners open (the same rule for physics, rendering and the SUN RGB-D support policy)",
             "depth_png": "uint16 millimetres, 0 = invalid",
+            "events": event_conventions(),
+            "outcomes": (f"{config.outcomes.samples} re-simulations of every {'/'.join(config.outcomes.splits)} "
+                         f"push, each in the scene with every box perturbed by N(0, {config.outcomes.noise.centre_m}"
+                         f" m) per horizontal axis of its centre, N(0, {config.outcomes.noise.yaw_deg} deg) of "
+                         f"yaw, x (1 + N(0, {config.outcomes.noise.size})) of horizontal size; one noise draw per "
+                         "re-simulation shared by the scene's pushes; simulated to the last sample tick"),
+            "dataset_id": "sha256 of the content: scene JSON, decoded pixels (bytes of copied source images), "
+                          "table values, trajectory arrays (benchmark.data.format.dataset_id)",
         },
         "package_versions": package_versions(),
         "counts": {
@@ -366,12 +503,15 @@ def gather(source: SceneSource, out: Path, config: BuildConfig, digest: str, met
             "pushes": int(len(table)),
             "pushes_by_split": {k: int(v) for k, v in table["split"].value_counts().sort_index().items()},
             "scenes_by_split": _count([m["split"] for m in metas]),
+            "outcome_rows": int(len(outcomes)),
             **{k: int(v) for k, v in sorted(totals.items())},
         },
         "scene_ids": [m["scene_id"] for m in metas],  # the shards in checksum order (benchmark.data.verify)
         "table_sha256": table_sha256,
-        "table_content_sha256": table_content_digest(table),  # the same labels under any writer's version
-        "checksum": checksum,
+        "outcomes_sha256": outcomes_sha256,
+        "table_content_sha256": table_content,  # the same labels under any writer's version
+        "outcomes_content_sha256": outcomes_content,
+        "checksum": checksum,  # the files' bytes: the integrity check of benchmark.data.verify
     }
     if hasattr(source, "report"):
         manifest["build_report"] = source.report()

@@ -11,11 +11,23 @@ Layout of a dataset folder::
         depth.png              uint16 millimetres, 0 = invalid
         instances.png          uint16 object id per pixel, 0 = none
         pushes.parquet         this scene's rows of the table
+        outcomes.parquet       this scene's rows of the outcome table
         trajectories.npz       every push's whole trajectory (per tick position, orientation, velocities)
-        metadata.json          written last: seed, build-parameter digest, file checksums, counts
+        metadata.json          written last: seed, build-parameter digest, pybullet version, file checksums,
+                               content digest, counts
+    outcomes.parquet           the outcome distributions: one row per (push, distinct sequence) of the val and
+                               test pushes (OUTCOME_COLUMNS); a push's counts sum to its n_outcomes
 
-The manifest's ``checksum`` is :func:`dataset_checksum` of the shards' recorded file hashes and the table's
-hash; ``benchmark.data.verify`` recomputes it from the files. ``benchmark.data.build`` writes this format.
+Two identities (format 3):
+
+* ``dataset_id`` names the *content*: :func:`dataset_id` of every shard's :func:`shard_content_digest` (the
+  scene JSON as parsed, the decoded pixels of every image the build encoded, the bytes of an image copied from
+  the source, the push and outcome tables' values, the trajectories' arrays) and the root tables' values. The
+  same generator, parameters and seed give the same ID whatever pyarrow, pandas or OpenCV wrote the files.
+  The manifest, the MLflow tags, the leaderboard, ``--resume`` and submissions use it.
+* ``checksum`` hashes the files' *bytes*: the integrity check ``benchmark.data.verify`` recomputes.
+
+``benchmark.data.build`` writes this format.
 """
 
 from __future__ import annotations
@@ -34,9 +46,13 @@ from benchmark.labels.directions import SEQUENCE_LENGTH
 
 # 2: procedural split 60 : 15 : 25, walls close only convex corners (physics = rendering), full-precision
 #    scene JSON, the force image's saturation from the impulse |J| (recorded under conventions)
-FORMAT_VERSION = "forscene-dataset/2"
+# 3: the dataset ID from content; procedural split in blocks of 10 (5 : 1 : 4); events, free-space labels and
+#    outcome distributions; static bodies as plain rigid bodies in the simulator
+FORMAT_VERSION = "forscene-dataset/3"
 SPLITS = ("train", "val", "test")  # the split names of the push table
 LABEL_COLUMNS = [f"label_{t}" for t in range(SEQUENCE_LENGTH)]
+FREE_LABEL_COLUMNS = [f"free_label_{t}" for t in range(SEQUENCE_LENGTH)]  # the push with the object alone
+OUTCOME_COLUMNS = ["push_id", *LABEL_COLUMNS, "count"]
 PUSH_COLUMNS = [
     "push_id",  # "<scene_id>/<object_id>/<point_index>/<level>", unique, stable across rebuilds
     "scene_id", "object_id", "category", "split",
@@ -51,7 +67,15 @@ PUSH_COLUMNS = [
     "ticks", "rested",  # simulated ticks; whether the object came to rest before the tick cap
     "velocities",  # 18 floats: the 6 sampled centre-of-mass velocities (x, y, z), m/s
     "rgb_path", "depth_path",  # relative to the dataset folder
+    # format 3: what happened (benchmark.sim.physics, "Events"), the free-space label, the distribution's size
+    "moved", "displacement_m", "touched_wall", "touched_object",
+    "touched_objects",  # the other objects' ids touched, comma-separated ("" none)
+    "fell", "toppled", "max_tilt_deg",
+    *FREE_LABEL_COLUMNS,
+    "scene_decided",  # the label differs from the free-space label
+    "n_outcomes",  # K re-simulations in outcomes.parquet (val and test), 0 for train
 ]
+EVENT_COLUMNS = ["moved", "touched_wall", "touched_object", "fell", "toppled", "scene_decided"]
 
 
 def package_versions() -> dict[str, str]:
@@ -74,17 +98,17 @@ def sha256_file(path: Path) -> str:
     return h.hexdigest()
 
 
-def table_content_digest(table) -> str:
-    """sha256 of what the push table *says*, independent of how it was written: the ``PUSH_COLUMNS`` in order,
-    each as little-endian int64 (integers, booleans), float64 (floats, the 18 velocities per row) or UTF-8
-    strings separated by 0x1f (missing: 0x00). The manifest's ``checksum`` hashes the files' bytes, which carry
-    the writer's version (parquet's ``created_by``, pandas' metadata, PNG and zip encoders), so the same labels
-    built with another pyarrow, pandas or OpenCV get another checksum but the same content digest."""
+def table_content_digest(table, columns=None) -> str:
+    """sha256 of what a table *says*, independent of how it was written: ``columns`` (default ``PUSH_COLUMNS``)
+    in order, each as little-endian int64 (integers, booleans), float64 (floats, the 18 velocities per row) or
+    UTF-8 strings separated by 0x1f (missing: 0x00). The manifest's ``checksum`` hashes the files' bytes, which
+    carry the writer's version (parquet's ``created_by``, pandas' metadata, PNG and zip encoders), so the same
+    labels built with another pyarrow, pandas or OpenCV get another checksum but the same content digest."""
     import numpy as np
     import pandas as pd
 
     h = hashlib.sha256()
-    for name in PUSH_COLUMNS:
+    for name in PUSH_COLUMNS if columns is None else columns:
         column = table[name]
         h.update(f"{name}\n".encode())
         if name == "velocities":
@@ -101,25 +125,91 @@ def table_content_digest(table) -> str:
     return h.hexdigest()
 
 
-def dataset_checksum(shard_files: list[tuple[str, dict[str, str]]], table_sha256: str) -> str:
-    """The manifest's checksum: ``(scene_id, {file name: sha256})`` per shard in scene order, then the table."""
+def _array_digest(h, name: str, array: np.ndarray) -> None:
+    array = np.ascontiguousarray(array)
+    h.update(f"{name}:{array.dtype.str}:{list(array.shape)}\n".encode())
+    h.update(array.tobytes())
+
+
+def shard_content_digest(shard: Path, copied: tuple[str, ...] = ()) -> str:
+    """sha256 of what a shard folder says, read back from its files: the scene JSON as parsed (keys sorted),
+    every PNG's decoded pixels, the bytes of the files in ``copied`` (images copied verbatim from the source,
+    whose decoded pixels would depend on the JPEG decoder), the push and outcome tables' values and the
+    trajectories' arrays. ``metadata.json`` (which records this digest) is not part of it."""
+    import pandas as pd
+
+    from benchmark.files.images import read_pixels
+
+    shard = Path(shard)
+    h = hashlib.sha256()
+    for path in sorted(shard.iterdir(), key=lambda p: p.name):
+        name = path.name
+        if name == "metadata.json" or name.startswith("."):
+            continue
+        if name in copied:
+            h.update(f"{name}:bytes\n".encode())
+            h.update(path.read_bytes())
+        elif name.endswith(".json"):
+            h.update(f"{name}:json\n".encode())
+            h.update(json.dumps(json.loads(path.read_text()), sort_keys=True).encode())
+        elif name.endswith(".png"):
+            _array_digest(h, name, read_pixels(path))
+        elif name == "pushes.parquet":
+            h.update(f"{name}:{table_content_digest(pd.read_parquet(path))}\n".encode())
+        elif name == "outcomes.parquet":
+            h.update(f"{name}:{table_content_digest(pd.read_parquet(path), OUTCOME_COLUMNS)}\n".encode())
+        elif name.endswith(".npz"):
+            with np.load(path) as arrays:
+                for key in sorted(arrays.files):
+                    _array_digest(h, f"{name}/{key}", arrays[key])
+        else:  # any other file: its bytes
+            h.update(f"{name}:bytes\n".encode())
+            h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+def dataset_id(shard_contents: list[tuple[str, str]], table_content: str, outcomes_content: str) -> str:
+    """The dataset ID (format 3): sha256 of the format version, ``(scene_id, shard content digest)`` per shard
+    in scene order, and the root push and outcome tables' content digests. Shown by its first 12 characters."""
+    h = hashlib.sha256(f"{FORMAT_VERSION}\n".encode())
+    for scene_id, digest in shard_contents:
+        h.update(f"scenes/{scene_id}:{digest}\n".encode())
+    h.update(f"pushes:{table_content}\noutcomes:{outcomes_content}\n".encode())
+    return h.hexdigest()
+
+
+def dataset_checksum(shard_files: list[tuple[str, dict[str, str]]], table_sha256: str,
+                     outcomes_sha256: str | None = None) -> str:
+    """The manifest's checksum: ``(scene_id, {file name: sha256})`` per shard in scene order, then the table
+    (and, format 3, the outcome table)."""
     h = hashlib.sha256()
     for scene_id, files in shard_files:
         for name, digest in sorted(files.items()):
             h.update(f"scenes/{scene_id}/{name}:{digest}\n".encode())
     h.update(f"pushes.parquet:{table_sha256}\n".encode())
+    if outcomes_sha256 is not None:
+        h.update(f"outcomes.parquet:{outcomes_sha256}\n".encode())
     return h.hexdigest()
 
 
 def typed_table(table):
     """Fixed column dtypes, so an empty shard and a full one concatenate to the same schema."""
-    ints = ["impact_u", "impact_v", "object_id", "image_width", "image_height", "level", "n_levels", "point_index", "seq_len", "ticks"]
+    ints = ["impact_u", "impact_v", "object_id", "image_width", "image_height", "level", "n_levels", "point_index",
+            "seq_len", "ticks", "n_outcomes"]
     floats = ["box_x0", "box_y0", "box_x1", "box_y1", "impact_x", "impact_y", "impact_z",
-              "force_x", "force_y", "force_z", "azimuth_deg"]
-    table = table.astype({**{c: "int32" for c in ints}, **{c: "int8" for c in LABEL_COLUMNS},
-                          **{c: "float64" for c in floats}, "rested": "bool"})
-    for c in ("push_id", "scene_id", "category", "split", "rgb_path", "depth_path"):
+              "force_x", "force_y", "force_z", "azimuth_deg", "displacement_m", "max_tilt_deg"]
+    bools = ["rested", "moved", "touched_wall", "touched_object", "fell", "toppled", "scene_decided"]
+    table = table.astype({**{c: "int32" for c in ints}, **{c: "int8" for c in LABEL_COLUMNS + FREE_LABEL_COLUMNS},
+                          **{c: "float64" for c in floats}, **{c: "bool" for c in bools}})
+    for c in ("push_id", "scene_id", "category", "split", "rgb_path", "depth_path", "touched_objects"):
         table[c] = table[c].astype(object)
+    return table
+
+
+def typed_outcomes(table):
+    """The outcome table's fixed dtypes (an empty shard's and a full one's concatenate to one schema)."""
+    table = table.astype({**{c: "int8" for c in LABEL_COLUMNS}, "count": "int32"})
+    table["push_id"] = table["push_id"].astype(object)
     return table
 
 
@@ -180,6 +270,51 @@ def check_push_columns(path: str | os.PathLike) -> None:
     missing = [c for c in PUSH_COLUMNS if c not in names]
     if missing:
         raise DatasetError(f"{table_path}: the push table lacks column(s) {', '.join(missing)}")
+
+
+def load_outcome_table(path: str | os.PathLike):
+    """The outcome table of a dataset folder (``OUTCOME_COLUMNS``), a pandas DataFrame; DatasetError if it is
+    missing or unreadable."""
+    import pandas as pd
+
+    table_path = Path(path) / "outcomes.parquet"
+    try:
+        table = pd.read_parquet(table_path)
+    except FileNotFoundError:
+        raise DatasetError(f"{table_path}: missing (a format-3 dataset has one); rebuild the dataset") from None
+    except Exception as e:  # pyarrow raises several types for a corrupt file
+        raise DatasetError(f"{table_path}: unreadable outcome table ({e})") from None
+    missing = [c for c in OUTCOME_COLUMNS if c not in table.columns]
+    if missing:
+        raise DatasetError(f"{table_path}: the outcome table lacks column(s) {', '.join(missing)}")
+    return table
+
+
+def dataset_key(manifest: dict) -> str:
+    """The name results are keyed by: the content ``dataset_id`` (format 3), else the file checksum (older
+    formats, whose results are superseded)."""
+    return manifest.get("dataset_id") or manifest["checksum"]
+
+
+def pybullet_version() -> str | None:
+    return package_versions().get("pybullet")
+
+
+def check_simulator(manifest: dict, where, strict: bool = False) -> str | None:
+    """The labels were simulated with the manifest's pybullet; another version may simulate the same push
+    differently (Bullet's solver changes between releases). Returns a one-line warning, or raises DatasetError
+    with it when ``strict`` (re-simulating into the dataset: a resumed build). None when the versions agree."""
+    built = (manifest.get("package_versions") or {}).get("pybullet") if "package_versions" in manifest \
+        else manifest.get("pybullet")
+    here = pybullet_version()
+    if built is None or built == here:
+        return None
+    message = (f"{where}: simulated with pybullet {built}, this environment has pybullet {here}: re-simulated "
+               f"pushes (the physics oracle, `simulate`) may not reproduce the stored labels; install "
+               f"pybullet=={built} (the lock file constraints.txt does)")
+    if strict:
+        raise DatasetError(message)
+    return message
 
 
 def labels_of(table) -> np.ndarray:

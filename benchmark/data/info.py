@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from benchmark.data.format import LABEL_COLUMNS, labels_of, load_manifest, load_pushes, table_content_digest
+from benchmark.data.format import (EVENT_COLUMNS, LABEL_COLUMNS, OUTCOME_COLUMNS, labels_of, load_manifest,
+                                   load_outcome_table, load_pushes, table_content_digest)
 from benchmark.labels.directions import CLASS_NAMES, SEQUENCE_LENGTH, STOP
 
 
@@ -22,11 +23,32 @@ def dataset_info(path, verify: bool = True, full: bool = False) -> dict:
     lengths = table["seq_len"].to_numpy()
     first = labels[:, 0]
     patterns = {tuple(r) for r in labels.tolist()}
+    events = {}  # event -> split -> share of pushes
+    for name in EVENT_COLUMNS:
+        if name in table.columns:
+            by = table.groupby("split")[name].mean()
+            events[name] = {"all": float(table[name].mean()) if len(table) else float("nan"),
+                            **{str(k): float(v) for k, v in by.items()}}
+    outcomes = None
+    if "n_outcomes" in table.columns:
+        dist = load_outcome_table(path)
+        with_dist = table[table["n_outcomes"] > 0]
+        if len(with_dist):
+            top = dist.groupby("push_id", sort=False)["count"].max()
+            share = top / with_dist.set_index("push_id")["n_outcomes"].reindex(top.index)
+            outcomes = {"pushes": int(len(with_dist)), "samples": int(with_dist["n_outcomes"].iloc[0]),
+                        "rows": int(len(dist)), "mean_distinct": float(len(dist) / len(with_dist)),
+                        "ceiling_exact": {str(k): float(v) for k, v in
+                                          share.groupby(with_dist.set_index("push_id")["split"]).mean().items()},
+                        "unanimous": float((share == 1.0).mean())}
     return {
         "path": str(path),
         "source": manifest["source"],
         "seed": manifest["seed"],
         "checksum": manifest["checksum"],
+        "dataset_id": manifest.get("dataset_id"),
+        "events": events,
+        "outcomes": outcomes,
         "content_digest": table_content_digest(table),  # of the table as read: comparable across library versions
         "content_digest_recorded": manifest.get("table_content_sha256"),  # None: built before it was recorded
         "verified": "all files hashed" if verify and full else "verified" if verify else "not verified (--no-verify)",
@@ -46,8 +68,8 @@ def format_info(info: dict) -> str:
 
     c = info["counts"]
     lines = [
-        f"dataset   {info['path']}  (source {info['source']}, seed {info['seed']}, checksum {info['checksum'][:12]}, "
-        f"{info['verified']})",
+        f"dataset   {info['path']}  ID {str(info.get('dataset_id'))[:12]}  (source {info['source']}, seed "
+        f"{info['seed']}, file checksum {info['checksum'][:12]}, {info['verified']})",
         f"content   {info['content_digest'][:12]} (the push table's content digest: the same labels give the same "
         f"digest under any pyarrow / pandas version; "
         + ("not recorded at build time)" if info.get("content_digest_recorded") is None else
@@ -60,6 +82,17 @@ def format_info(info: dict) -> str:
         f"{c.get('not_chosen', 0)} over the per-scene cap",
         f"no motion {info['no_motion_share']:.1%} of pushes;  distinct sequence patterns {info['distinct_patterns']}",
         "",
+    ]
+    if info.get("events"):
+        lines += ["events (share of pushes; scene_decided: the label differs from the free-space label):",
+                  (100 * pd.DataFrame(info["events"]).T).round(1).to_string(), ""]
+    o = info.get("outcomes")
+    if o:
+        lines += [f"outcomes  {o['pushes']} pushes with {o['samples']} re-simulations each, {o['mean_distinct']:.2f} "
+                  f"distinct sequences per push on average, {o['unanimous']:.1%} unanimous; ceiling_exact (mean "
+                  "largest share) by split: " + ", ".join(f"{k} {100 * v:.1f}" for k, v in o["ceiling_exact"].items()),
+                  ""]
+    lines += [
         "sequence length (1 = no motion):",
         pd.Series(info["length_histogram"], name="pushes").to_frame().T.to_string(),
         "",

@@ -25,7 +25,8 @@ import os
 import time
 from pathlib import Path
 
-from benchmark.data.format import dataset_checksum, load_manifest, read_shard_metadata, sha256_file
+from benchmark.data.format import (OUTCOME_COLUMNS, dataset_checksum, dataset_id, load_manifest, read_shard_metadata,
+                                   sha256_file, shard_content_digest, table_content_digest)
 from benchmark.errors import DatasetError
 from benchmark.files.atomic import write_json
 
@@ -114,10 +115,42 @@ def verify_dataset(path: str | os.PathLike, full: bool = False) -> dict:
     if recorded_table is not None and table != recorded_table:
         raise DatasetError(f"{root / 'pushes.parquet'}: edited after the build (its sha256 differs from the "
                            f"manifest's table_sha256); {REBUILD}")
-    if dataset_checksum(shards, table) != manifest.get("checksum"):
+    outcomes = None
+    if manifest.get("outcomes_sha256") is not None:
+        outcomes = hashes("outcomes.parquet")
+        if outcomes != manifest["outcomes_sha256"]:
+            raise DatasetError(f"{root / 'outcomes.parquet'}: edited after the build (its sha256 differs from the "
+                               f"manifest's outcomes_sha256); {REBUILD}")
+    if dataset_checksum(shards, table, outcomes) != manifest.get("checksum"):
         suspects = "a shard's metadata.json or the manifest's checksum" if recorded_table is not None else \
             "pushes.parquet or a shard's metadata.json"
         raise DatasetError(f"{root / 'manifest.json'}: field 'checksum' does not match the files ({suspects} was "
                            f"edited after the build); {REBUILD}")
+    if full and manifest.get("dataset_id") is not None:
+        check_dataset_id(root, manifest, ids)
     hashes.save()
     return manifest
+
+
+def recompute_dataset_id(path: str | os.PathLike, manifest: dict | None = None, ids: list[str] | None = None) -> str:
+    """The dataset ID recomputed from the files' content (decodes every image: about a minute per thousand
+    scenes); ``ids``: the shards in order (default: the manifest's ``scene_ids``)."""
+    import pandas as pd
+
+    root = Path(path)
+    manifest = load_manifest(root) if manifest is None else manifest
+    contents = []
+    for sid in manifest["scene_ids"] if ids is None else ids:
+        meta = read_shard_metadata(root / "scenes" / sid) or {}
+        copied = tuple(meta.get("copied", ()))
+        contents.append((sid, shard_content_digest(root / "scenes" / sid, copied)))
+    return dataset_id(contents, table_content_digest(pd.read_parquet(root / "pushes.parquet")),
+                      table_content_digest(pd.read_parquet(root / "outcomes.parquet"), OUTCOME_COLUMNS))
+
+
+def check_dataset_id(path: str | os.PathLike, manifest: dict, ids: list[str] | None = None) -> None:
+    """DatasetError unless the content gives the manifest's dataset ID."""
+    got = recompute_dataset_id(path, manifest, ids)
+    if got != manifest["dataset_id"]:
+        raise DatasetError(f"{Path(path) / 'manifest.json'}: field 'dataset_id' is {manifest['dataset_id'][:12]}, the "
+                           f"files' content gives {got[:12]}; {REBUILD}")

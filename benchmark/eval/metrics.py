@@ -33,16 +33,35 @@ stop never count (``directions.terminate``). The conventions of each metric:
     moves and a stop and one of 6 moves both have length 6). NaN where the count is 0.
 ``exact_cat/{name}``, ``n_cat/{name}``
     ``exact`` and the count per object category, when ``categories`` (N strings) is given.
-``n``, ``n_moving``
+``expected_exact``, ``ceiling_exact``, ``normalised_exact``, ``n_outcomes``
+    With ``outcomes`` (dataset format 3's outcome distributions, :mod:`benchmark.eval.outcomes`): a push with
+    a distribution was simulated K more times under a small geometric perturbation of its scene, and sequence
+    s came out a share q(s) of the times. ``expected_exact`` is the mean, over the ``n_outcomes`` pushes with
+    a distribution, of q(predicted sequence): the exact accuracy expected against a truth drawn from the
+    distribution (a prediction not among the outcomes scores 0). ``ceiling_exact`` is the mean of max_s q(s):
+    what the best possible predictor (the most likely outcome of every push) scores under that noise, and
+    ``normalised_exact`` = expected_exact / ceiling_exact (1 = as good as the noise allows). Sequences are
+    compared terminated; pushes without a distribution are left out of all four. NaN when ``n_outcomes`` is 0.
+    Example, K = 4: push A came out (3, stop) 3 times and (4, stop) once, push B (stop) twice and (5, 5, stop)
+    twice. Predicting (3, stop) for A and (7, stop) for B gives expected_exact = (3/4 + 0) / 2 = 0.375,
+    ceiling_exact = (3/4 + 2/4) / 2 = 0.625, normalised_exact = 0.375 / 0.625 = 0.6 and n_outcomes = 2.
+``{subset}/{metric}``
+    With ``subsets`` (name -> ``(N,)`` bool mask; :func:`benchmark.eval.outcomes.push_subsets` gives
+    ``scene_decided``, ``free`` and ``event/...``): every metric above, the outcome ones included, on the
+    subset's pushes alone (no per-category and no nested subset keys). An empty subset gives ``{subset}/n``
+    = 0 alone. Names may hold letters, digits, ``_ - . /`` and spaces only (MLflow's metric-name characters).
+``n``, ``n_moving``, ``n_outcomes``
     Counts (int). Every other value is a float fraction in [0, 1] or NaN.
 """
 
 from __future__ import annotations
 
+import re
 from functools import lru_cache
 
 import numpy as np
 
+from benchmark.eval.outcomes import Outcomes, merge_entries, sequence_codes
 from benchmark.labels.directions import (
     DIRECTIONS,
     NUM_CLASSES,
@@ -59,20 +78,31 @@ LENGTHS = tuple(range(1, SEQUENCE_LENGTH + 1))  # the paper's sequence lengths 1
 CONFIDENCE = 0.95  # coverage of the exact interval
 _NEVER = NUM_CLASSES  # the k-nearest rank of a pair that never matches (stop vs a direction)
 _ANGLE_DECIMALS = 6  # angles (degrees) are rounded so float noise cannot break a tie in angle
+OUTCOME_METRICS = ("expected_exact", "ceiling_exact", "normalised_exact", "n_outcomes")  # keys with outcomes
+SHARE_TOLERANCE = 1e-6  # the shares of one push must sum to 1 within this
+SUBSET_NAME = re.compile(r"[A-Za-z0-9_\-. /]+")  # the characters MLflow allows in a metric name
 
 EXPECTED_INPUT_FORMAT = f"""\
-Evaluator.eval(y_true, y_pred, categories=None)
+Evaluator.eval(y_true, y_pred, categories=None, *, outcomes=None, subsets=None)
   y_true:     numpy array or torch tensor, shape (N, {SEQUENCE_LENGTH}), integer dtype, values 0..{NUM_CLASSES - 1};
               the true label sequences: 0..{NUM_DIRECTIONS - 1} are directions, {STOP} is stop; padded with stop.
   y_pred:     the same shape and contract: the predicted label sequences.
   categories: optional, N strings (object category per row) for the per-category numbers.
+  outcomes:   optional, benchmark.eval.outcomes.Outcomes: M entries (push, sequence, share) of the outcome
+              distributions of some of the N pushes: row (M,) integer in 0..N-1, sequences
+              (M, {SEQUENCE_LENGTH}) integer in 0..{NUM_CLASSES - 1}, share (M,) float >= 0; the shares of each row
+              sum to 1 (within {SHARE_TOLERANCE:g}).
+  subsets:    optional, dict: name (letters, digits, _ - . / and spaces) -> (N,) bool mask of the pushes in it.
 Labels after a row's first stop are ignored. N >= 1. Anything else raises ValueError naming the argument,
 the offending shape or dtype, and for a bad value the value and its row index."""
 
 EXPECTED_OUTPUT_FORMAT = """\
 A flat dict: 'n', 'n_moving' (int); 'exact', 'exact_moving', 'exact_ci_low', 'exact_ci_high',
 'knear_0'..'knear_4', 'edit_0'..'edit_5', 'exact_len1'..'exact_len6' (float in [0, 1], NaN where empty);
-'n_len1'..'n_len6' (int); with categories also 'exact_cat/{name}' (float) and 'n_cat/{name}' (int)."""
+'n_len1'..'n_len6' (int); with outcomes also 'expected_exact', 'ceiling_exact', 'normalised_exact' (float,
+NaN without a distribution) and 'n_outcomes' (int); with categories also 'exact_cat/{name}' (float) and
+'n_cat/{name}' (int); with subsets also '{subset}/{key}' for every key above but the per-category ones
+(only '{subset}/n' = 0 for an empty subset)."""
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -125,6 +155,61 @@ def _check_categories(categories, n: int) -> np.ndarray:
     if cats.ndim != 1 or cats.shape[0] != n:
         raise ValueError(f"categories must be 1-D with one entry per row ({n},), got shape {tuple(cats.shape)}")
     return cats.astype(str)
+
+
+def _check_outcomes(outcomes, n: int) -> Outcomes:
+    """``outcomes`` checked against ``n`` pushes, terminated and merged per (row, sequence); or ValueError."""
+    if not all(hasattr(outcomes, a) for a in ("row", "sequences", "share")):
+        raise ValueError(f"outcomes must be an Outcomes (row, sequences, share), got {type(outcomes).__name__}")
+    row, sequences, share = (_to_numpy(x) for x in (outcomes.row, outcomes.sequences, outcomes.share))
+    if row.ndim != 1 or not np.issubdtype(row.dtype, np.integer):
+        raise ValueError(f"outcomes.row must be 1-D with an integer dtype, got shape {tuple(row.shape)} and "
+                         f"dtype {row.dtype}")
+    m = row.shape[0]
+    if sequences.shape != (m, SEQUENCE_LENGTH):
+        raise ValueError(f"outcomes.sequences must have shape (M, {SEQUENCE_LENGTH}) with M = {m} (the length of "
+                         f"outcomes.row), got shape {tuple(sequences.shape)}")
+    if share.shape != (m,) or not (np.issubdtype(share.dtype, np.floating) or np.issubdtype(share.dtype, np.integer)):
+        raise ValueError(f"outcomes.share must be 1-D numbers of shape ({m},) (the length of outcomes.row), got "
+                         f"shape {tuple(share.shape)} and dtype {share.dtype}")
+    bad = (row < 0) | (row >= n)
+    if bad.any():
+        at = int(np.flatnonzero(bad)[0])
+        raise ValueError(f"outcomes.row has index {row[at]} at entry {at}; indices must be in 0..{n - 1} "
+                         f"(the {n} evaluated pushes)")
+    if m:
+        sequences = check_labels(sequences, "outcomes.sequences")
+    row, share = row.astype(np.int64), share.astype(np.float64)
+    bad = ~np.isfinite(share) | (share < 0)
+    if bad.any():
+        at = int(np.flatnonzero(bad)[0])
+        raise ValueError(f"outcomes.share has share {share[at]} at entry {at} (row {row[at]}); shares must be >= 0")
+    totals = np.bincount(row, weights=share, minlength=n)  # (N,)
+    bad = (np.bincount(row, minlength=n) > 0) & (np.abs(totals - 1.0) > SHARE_TOLERANCE)
+    if bad.any():
+        at = int(np.flatnonzero(bad)[0])
+        raise ValueError(f"outcomes.share of row {at} sums to {float(totals[at])!r}; the shares of a push must sum "
+                         f"to 1 (within {SHARE_TOLERANCE:g})")
+    return merge_entries(row, sequences, share)
+
+
+def _check_subsets(subsets, n: int) -> dict[str, np.ndarray]:
+    """``subsets`` as a dict of ``(n,)`` bool arrays with valid names, or ValueError."""
+    if not isinstance(subsets, dict):
+        raise ValueError(f"subsets must be a dict of name -> (N,) bool mask, got {type(subsets).__name__}")
+    out = {}
+    for name, mask in subsets.items():
+        if not isinstance(name, str) or not SUBSET_NAME.fullmatch(name):
+            raise ValueError(f"subsets has name {name!r}; names may hold letters, digits, '_', '-', '.', '/' "
+                             "and spaces only")
+        arr = _to_numpy(mask)
+        if arr.shape != (n,):
+            raise ValueError(f"subsets[{name!r}] must be 1-D with one entry per row ({n},), got shape "
+                             f"{tuple(arr.shape)}")
+        if arr.dtype != np.bool_:
+            raise ValueError(f"subsets[{name!r}] must have dtype bool, got dtype {arr.dtype}")
+        out[name] = arr
+    return out
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -234,20 +319,43 @@ def _grouped_exact(exact: np.ndarray, groups: np.ndarray, n_groups: int) -> tupl
     return counts, shares
 
 
+def _outcome_metrics(pred: np.ndarray, outcomes: Outcomes, n: int) -> dict[str, float]:
+    """The outcome metrics of terminated predictions ``(n, 6)`` under checked, merged ``outcomes``."""
+    row, share = outcomes.row, outcomes.share
+    hit = sequence_codes(outcomes.sequences) == sequence_codes(pred)[row]  # (M,) the entry is the prediction
+    expected = np.bincount(row, weights=share * hit, minlength=n)  # (n,) share of the predicted sequence
+    ceiling = np.zeros(n)
+    np.maximum.at(ceiling, row, share)  # (n,) share of the most likely outcome
+    has = np.bincount(row, minlength=n) > 0  # (n,) the push has a distribution
+    if not has.any():
+        nan = float("nan")
+        return {"expected_exact": nan, "ceiling_exact": nan, "normalised_exact": nan, "n_outcomes": 0}
+    expected_exact, ceiling_exact = float(expected[has].mean()), float(ceiling[has].mean())
+    return {"expected_exact": expected_exact, "ceiling_exact": ceiling_exact,
+            "normalised_exact": expected_exact / ceiling_exact, "n_outcomes": int(has.sum())}
+
+
 # --------------------------------------------------------------------------------------------------------
 # The evaluator
 # --------------------------------------------------------------------------------------------------------
 
 
-def evaluate(y_true, y_pred, categories=None, *, confidence: float = CONFIDENCE, n_boot=None,
+def evaluate(y_true, y_pred, categories=None, *, outcomes: Outcomes | None = None,
+             subsets: dict[str, np.ndarray] | None = None, confidence: float = CONFIDENCE, n_boot=None,
              seed=None) -> dict[str, float]:
-    """All metrics of the module docstring for label arrays ``(N, 6)``; a flat dict in a fixed key order.
+    """All metrics of the module docstring for label arrays ``(N, 6)``; a flat dict in a fixed key order:
+    the label metrics, the outcome metrics (with ``outcomes``), the per-category numbers (with ``categories``),
+    then each subset's metrics (with ``subsets``, in their order).
 
-    ``confidence``: of the exact interval. ``n_boot`` and ``seed`` (of the bootstrap interval this evaluator
-    used before) are accepted for old callers and have no effect: the exact interval needs no resampling."""
+    ``outcomes``: the outcome distributions of (some of) the N pushes; ``subsets``: name -> ``(N,)`` bool
+    mask. ``confidence``: of the exact interval. ``n_boot`` and ``seed`` (of the bootstrap interval this
+    evaluator used before) are accepted for old callers and have no effect: the exact interval needs no
+    resampling."""
     truth, pred = _check_pair(y_true, y_pred)  # (N, 6) each, terminated
-    cats = None if categories is None else _check_categories(categories, truth.shape[0])
     n = truth.shape[0]
+    cats = None if categories is None else _check_categories(categories, n)
+    checked = None if outcomes is None else _check_outcomes(outcomes, n)
+    masks = None if subsets is None else _check_subsets(subsets, n)
 
     exact = (truth == pred).all(axis=1)  # (N,) bool
     moving = truth[:, 0] != STOP  # (N,) truth is not all stop
@@ -275,6 +383,9 @@ def evaluate(y_true, y_pred, categories=None, *, confidence: float = CONFIDENCE,
     for length in LENGTHS:
         metrics[f"n_len{length}"] = int(counts[length])
 
+    if checked is not None:
+        metrics.update(_outcome_metrics(pred, checked, n))
+
     if cats is not None:
         names, groups = np.unique(cats, return_inverse=True)  # names sorted
         counts, shares = _grouped_exact(exact, groups.ravel(), len(names))
@@ -282,6 +393,14 @@ def evaluate(y_true, y_pred, categories=None, *, confidence: float = CONFIDENCE,
             metrics[f"exact_cat/{name}"] = float(share)
         for name, count in zip(names, counts):
             metrics[f"n_cat/{name}"] = int(count)
+
+    for name, mask in (masks or {}).items():
+        if not mask.any():
+            metrics[f"{name}/n"] = 0
+            continue
+        part = evaluate(truth[mask], pred[mask], outcomes=None if checked is None else checked.select(mask),
+                        confidence=confidence)
+        metrics.update({f"{name}/{key}": value for key, value in part.items()})
     return metrics
 
 
@@ -294,7 +413,8 @@ def metric_names() -> list[str]:
 
 
 class Evaluator:
-    """``Evaluator(confidence).eval(y_true, y_pred, categories=None) -> dict`` (OGB / PHYRE style)."""
+    """``Evaluator(confidence).eval(y_true, y_pred, categories=None, *, outcomes=None, subsets=None) -> dict``
+    (OGB / PHYRE style)."""
 
     expected_input_format = EXPECTED_INPUT_FORMAT
     expected_output_format = EXPECTED_OUTPUT_FORMAT
@@ -304,9 +424,10 @@ class Evaluator:
             raise ValueError(f"confidence must be in (0, 1), got {confidence!r}")
         self.confidence = confidence  # coverage of the exact interval
 
-    def eval(self, y_true, y_pred, categories=None) -> dict[str, float]:
+    def eval(self, y_true, y_pred, categories=None, *, outcomes: Outcomes | None = None,
+             subsets: dict[str, np.ndarray] | None = None) -> dict[str, float]:
         """All metrics for ``(N, 6)`` label arrays; see ``expected_input_format`` and the module docstring."""
-        return evaluate(y_true, y_pred, categories, confidence=self.confidence)
+        return evaluate(y_true, y_pred, categories, outcomes=outcomes, subsets=subsets, confidence=self.confidence)
 
     def __repr__(self) -> str:
         return f"Evaluator(confidence={self.confidence})"

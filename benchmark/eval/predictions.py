@@ -5,6 +5,10 @@ per *test* push of the dataset, columns ``push_id`` (the dataset's ids, ``pushes
 ``pred_5`` (integer class indices 0-17, 17 = stop; labels after the first stop are ignored). Other columns are
 ignored. Every test push must appear exactly once; ``runs/<run_id>/predictions/test_predictions.parquet``
 (:func:`write_predictions`) has this format.
+
+A dataset with outcome distributions (format 3: ``outcomes.parquet`` and the push table's event columns,
+``benchmark.eval.outcomes``) is also scored against them (``expected_exact``, ``ceiling_exact``,
+``normalised_exact``) and per subset (``scene_decided/exact``, ``event/fell/exact``, ...).
 """
 
 from __future__ import annotations
@@ -16,8 +20,9 @@ import numpy as np
 from benchmark.errors import PredictionsError
 
 PRED_COLUMNS = [f"pred_{t}" for t in range(6)]
-SUMMARY_KEYS = ("exact", "exact_moving", "exact_ci_low", "exact_ci_high", "knear_1", "knear_2", "knear_3",
-                "knear_4", "edit_1", "edit_2", "edit_3", "edit_4", "edit_5")  # the printed summary, in order
+SUMMARY_KEYS = ("exact", "exact_moving", "exact_ci_low", "exact_ci_high", "expected_exact", "ceiling_exact",
+                "normalised_exact", "knear_1", "knear_2", "knear_3", "knear_4", "edit_1", "edit_2", "edit_3", "edit_4",
+                "edit_5")  # the printed summary, in order; keys no metrics dict has are left out
 
 
 def read_predictions(path):
@@ -90,11 +95,13 @@ def write_predictions(path, test_table, preds: np.ndarray) -> Path:
 
 def score_predictions(data_dir, path, verify: bool = True) -> dict[str, dict]:
     """Metrics of a predictions file on the dataset's test split, beside the floor rules fitted on the
-    training split (when there is one): ``{"predictions": metrics, "most_frequent": metrics, ...}``.
+    training split (when there is one): ``{"predictions": metrics, "most_frequent": metrics, ...}``; with the
+    outcome metrics and the subsets' when the dataset has them (``benchmark.eval.outcomes.evaluation_inputs``).
     ``verify``: check the dataset's files against its checksum first (``benchmark.data.verify``)."""
     from benchmark.data.format import labels_of, load_manifest, load_pushes
     from benchmark.data.verify import verify_dataset
     from benchmark.eval.metrics import evaluate
+    from benchmark.eval.outcomes import evaluation_inputs
     from benchmark.eval.rules import score_floors
 
     verify_dataset(data_dir) if verify else load_manifest(data_dir)
@@ -103,21 +110,26 @@ def score_predictions(data_dir, path, verify: bool = True) -> dict[str, dict]:
     train = table[table["split"] == "train"]
     preds = match_predictions(read_predictions(path), test, path)
     truth = labels_of(test)
+    extra = evaluation_inputs(data_dir, test)  # outcomes and subsets, None where the dataset lacks them
     try:
-        metrics = evaluate(truth, preds, test["category"].to_numpy())
+        metrics = evaluate(truth, preds, test["category"].to_numpy(), **extra)
     except ValueError as e:
         raise PredictionsError(f"{path}: {e}") from None
     scores = {"predictions": metrics}
     if len(train):
-        scores.update(score_floors(train, test, 0, Path(data_dir)))
+        scores.update(score_floors(train, test, 0, Path(data_dir), **extra))
     return scores
 
 
 def summary_table(scores: dict[str, dict]):
-    """The summary metrics (%) of each named metrics dict side by side, a pandas DataFrame (rounded to 0.01)."""
+    """The summary metrics (%) of each named metrics dict side by side, a pandas DataFrame (rounded to 0.01).
+
+    Rows: the ``SUMMARY_KEYS`` at least one dict has (NaN for a dict without it: an older run or dataset)."""
     import pandas as pd
 
     first = next(iter(scores.values()))
-    out = pd.DataFrame({name: [100.0 * m[k] for k in SUMMARY_KEYS] for name, m in scores.items()}, index=SUMMARY_KEYS)
-    out.index.name = f"test (%), n={first['n']}"
+    keys = [k for k in SUMMARY_KEYS if any(k in m for m in scores.values())]
+    out = pd.DataFrame({name: [100.0 * m.get(k, float("nan")) for k in keys] for name, m in scores.items()},
+                       index=pd.Index(keys, dtype=object))
+    out.index.name = f"test (%), n={first.get('n', '?')}"
     return out.round(2)

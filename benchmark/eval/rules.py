@@ -48,10 +48,14 @@ def fit_predict(name: str, train, test, seed: int, data_dir: Path, kwargs: dict 
     return rule, preds
 
 
-def score_floors(train, test, seed: int, data_dir: Path) -> dict[str, dict]:
-    """Metrics of each floor rule on ``test`` (fitted on ``train``): ``{name: evaluator dict}``."""
+def score_floors(train, test, seed: int, data_dir: Path, *, outcomes=None, subsets=None) -> dict[str, dict]:
+    """Metrics of each floor rule on ``test`` (fitted on ``train``): ``{name: evaluator dict}``.
+
+    ``outcomes`` / ``subsets``: the evaluator's (``benchmark.eval.outcomes.evaluation_inputs``), for the rows
+    of ``test``; None leaves their metrics out."""
     from benchmark.data.format import labels_of
     from benchmark.eval.metrics import evaluate
 
     truth, categories = labels_of(test), test["category"].to_numpy()
-    return {name: evaluate(truth, fit_predict(name, train, test, seed, data_dir)[1], categories) for name in FLOORS}
+    return {name: evaluate(truth, fit_predict(name, train, test, seed, data_dir)[1], categories, outcomes=outcomes,
+                           subsets=subsets) for name in FLOORS}

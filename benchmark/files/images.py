@@ -56,9 +56,12 @@ def read_depth(path: str | os.PathLike, error: type[Exception] = DatasetError) -
     return depth
 
 
-def encode_png(image: np.ndarray) -> bytes:
-    """(H, W, 3) uint8 RGB, or (H, W) uint8 / uint16 grey -> PNG bytes."""
-    return _encode(".png", image, [])
+def encode_png(image: np.ndarray, compression: int | None = None) -> bytes:
+    """(H, W, 3) uint8 RGB, or (H, W) uint8 / uint16 grey -> PNG bytes (``compression``: zlib level 0-9,
+    OpenCV's default when None; it changes the bytes, never the pixels)."""
+    import cv2
+
+    return _encode(".png", image, [] if compression is None else [cv2.IMWRITE_PNG_COMPRESSION, int(compression)])
 
 
 def encode_jpeg(image: np.ndarray, quality: int = 95) -> bytes:
@@ -80,9 +83,20 @@ def _encode(ext: str, image: np.ndarray, params: list[int]) -> bytes:
     return buf.tobytes()
 
 
-def write_png(path: str | os.PathLike, image: np.ndarray) -> Path:
+def write_png(path: str | os.PathLike, image: np.ndarray, compression: int | None = None) -> Path:
     """Write ``image`` (see :func:`encode_png`) as a PNG file, atomically."""
-    return write_bytes(path, encode_png(image))
+    return write_bytes(path, encode_png(image, compression))
+
+
+def read_pixels(path: str | os.PathLike, error: type[Exception] = DatasetError) -> np.ndarray:
+    """Any image file decoded as stored (channels and bit depth unchanged; colour images in OpenCV's BGR)."""
+    import cv2
+
+    path = Path(path)
+    pixels = cv2.imdecode(_read_bytes(path, error), cv2.IMREAD_UNCHANGED)
+    if pixels is None:
+        raise error(f"{path}: cannot decode the image (corrupt file?)")
+    return pixels
 
 
 def image_header(path: str | os.PathLike, error: type[Exception] = DatasetError) -> tuple[int, int, str]:

@@ -14,6 +14,27 @@ Results are checked (a :class:`benchmark.errors.PhysicsError` naming the scene, 
 NaN passed on): every box coordinate within ``MAX_COORDINATE`` of the origin, the impulse finite and at most
 ``MAX_IMPULSE``, the impact point at most ``IMPACT_TOLERANCE`` outside the pushed object's (annotated) box, and
 every simulated state finite.
+
+Static bodies (floor, walls, immovable objects) are plain static rigid bodies (maximal coordinates); movable
+boxes are single-link multibodies, whose state ``restoreState`` brings back bit-exactly, so a push does not
+depend on the pushes simulated before it. The static bodies never move: against all-multibody worlds
+(``static_rigid_bodies=False``) every label we compared was the same and trajectories agreed to 5e-13 m
+(tests/test_physics.py), and a tick is about 1.6x cheaper.
+
+Events (format 3, :class:`PushEvents`), recorded when ``push(..., events=True)``:
+
+* ``moved``: the centre of mass ends more than ``MOVED_M`` (1 cm) from where it started;
+* ``touched_wall`` / ``touched_objects``: at the end of some tick the pushed box touched (within ``TOUCH_M``,
+  1 mm) a wall slab / these other objects, either one it was not touching at rest, or one it was touching at
+  rest that it now presses sideways (contact normal within 45 deg of horizontal, normal force above
+  ``PRESS_N``); its support and what stands on it (vertical contacts) are not events;
+* ``fell``: the box's lowest point ends more than ``FELL_M`` (2 cm) below where it started (it left the surface
+  it stood on; the end, not the deepest tick: a box toppling onto the floor dips a few cm into it on impact);
+* ``toppled``: the box's up axis tilted more than ``TOPPLE_DEG`` (45 deg) from vertical at the end of some tick.
+
+:func:`free_space_scene` is the same object alone on an unbounded floor at the height of its bottom (no walls,
+no other objects, no support edge): the push's *free-space label* is what the force and the object's own shape
+decide.
 """
 
 from __future__ import annotations
@@ -31,6 +52,27 @@ from benchmark.scenes.model import Box, Scene
 MAX_IMPULSE = 100.0  # N s; the generator's largest is 3 x 1.2 = 3.6 N s; 100 N s throws a 1 kg box at 100 m/s
 IMPACT_TOLERANCE = 0.05  # metres the impact point may lie outside the pushed object's box (a hit is on its face)
 MAX_COORDINATE = 1.0e4  # metres; a box centre or half-extent beyond this is not a room (float32 Bullet breaks)
+# Event thresholds (format 3, recorded in the manifest's conventions).
+MOVED_M = 0.01  # metres of centre displacement above which a push moved its object
+TOUCH_M = 0.001  # metres: a contact point this close counts as touching
+SIDE_NORMAL_Z = 0.7071  # a contact whose normal is within 45 deg of horizontal is a side contact ...
+PRESS_N = 0.01  # ... and one carrying more than this normal force (N) presses
+FELL_M = 0.02  # metres the box's lowest point must drop below its start to have fallen off its support
+TOPPLE_DEG = 45.0  # degrees of tilt of the box's up axis from vertical above which it toppled
+
+
+def event_conventions() -> dict:
+    """The event rules in words, for the dataset manifest."""
+    return {
+        "moved": f"centre of mass ends more than {MOVED_M} m from its start",
+        "touched": f"the pushed box within {TOUCH_M} m of a wall slab / another object at the end of a tick, "
+                   f"not touching it at rest, or pressing it sideways (normal within 45 deg of horizontal, "
+                   f"normal force > {PRESS_N} N)",
+        "fell": f"the box's lowest point ends more than {FELL_M} m below its start",
+        "toppled": f"the box's up axis tilts more than {TOPPLE_DEG} deg from vertical at the end of a tick",
+        "free_space": "the same push with the object alone on an unbounded floor at its bottom's height",
+        "scene_decided": "the label differs from the free-space label",
+    }
 
 
 def distance_to_box(box: Box, point) -> float:
@@ -52,6 +94,7 @@ class PhysicsConfig:
     collision_margin: float = 0.0  # metres; boxes have no margin in the released scenes
     solver_iterations: int = 20  # Bullet solver iterations per tick (10, Bullet's default, lets stacked small objects creep)
     maximal_coordinates: bool = False  # True: plain btRigidBody (2.5x faster, but restoreState is not bit-exact)
+    static_rigid_bodies: bool = True  # static bodies as plain rigid bodies (same labels, 1.6x faster; docstring)
     max_ticks: int = 100  # a push is simulated for at most this many ticks
     rest_linear: float = 0.01  # rest: L1 norm of linear velocity (m/s) under this ...
     rest_angular: float = 0.01  # ... and of angular velocity (rad/s) under this
@@ -75,6 +118,7 @@ class Trajectory:
     linear_velocity: np.ndarray  # (n, 3) m/s
     angular_velocity: np.ndarray  # (n, 3) rad/s
     rested: bool  # True if it came to rest before the tick cap
+    events: "PushEvents | None" = None  # recorded with push(..., events=True)
 
     @property
     def ticks(self) -> int:
@@ -89,6 +133,47 @@ class Trajectory:
             elif not self.rested:  # cut off by the tick cap before this sample: keep the last velocity
                 out[i] = self.linear_velocity[-1]
         return out
+
+
+@dataclass(frozen=True)
+class PushEvents:
+    """What happened in one push (module docstring: the rules)."""
+
+    moved: bool
+    displacement_m: float  # final distance of the centre of mass from its start
+    touched_wall: bool
+    touched_objects: tuple[int, ...]  # object ids, sorted
+    fell: bool
+    max_tilt_deg: float  # largest tilt of the box's up axis from vertical
+    toppled: bool
+
+
+def _tilt_deg(orientation: np.ndarray) -> np.ndarray:
+    """(n,) degrees between each quaternion's (x, y, z, w) body z axis and world up."""
+    x, y = orientation[:, 0], orientation[:, 1]
+    return np.degrees(np.arccos(np.clip(1.0 - 2.0 * (x * x + y * y), -1.0, 1.0)))
+
+
+def _lowest_z(position: np.ndarray, orientation: np.ndarray, half_extents: np.ndarray) -> np.ndarray:
+    """(n,) height of the lowest corner of a box at each pose."""
+    x, y, z, w = orientation.T
+    r20, r21, r22 = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+    h = np.asarray(half_extents, float)
+    return position[:, 2] - (np.abs(r20) * h[0] + np.abs(r21) * h[1] + np.abs(r22) * h[2])
+
+
+def free_space_scene(scene: Scene, object_id: int) -> tuple[Scene, np.ndarray]:
+    """(the object alone on an unbounded floor at z = 0, the (3,) offset added to its coordinates).
+
+    The object keeps its size and yaw; it is made movable; the scene has no layout (no walls) and no other
+    object. Add the offset to an impact point to push the free-space copy at the same place."""
+    from dataclasses import replace
+
+    obj = scene.object(object_id)
+    offset = np.array([0.0, 0.0, -obj.box.bottom])
+    box = Box(obj.box.center + offset, obj.box.half_extents, obj.box.yaw)
+    alone = replace(obj, box=box, static=False)
+    return replace(scene, objects=[alone], layout=None), offset
 
 
 class Simulator:
@@ -150,7 +235,7 @@ class Simulator:
             baseCollisionShapeIndex=shape,
             basePosition=[float(x) for x in centre],
             baseOrientation=yaw_quaternion(yaw),
-            useMaximalCoordinates=c.maximal_coordinates,
+            useMaximalCoordinates=c.maximal_coordinates or (mass == 0.0 and c.static_rigid_bodies),
         )
         self._call(
             p.changeDynamics,
@@ -192,6 +277,13 @@ class Simulator:
                 self.unstable.add(o)
             self._call(p.resetBaseVelocity, body, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
         self._state = self._call(p.saveState)
+        self._resting: dict[int, set[int]] = {}  # body -> bodies it touches at rest (not events)
+        self._call(p.performCollisionDetection)
+        for contact in self._call(p.getContactPoints):
+            a, b, distance = contact[1], contact[2], contact[8]
+            if distance <= TOUCH_M:
+                self._resting.setdefault(a, set()).add(b)
+                self._resting.setdefault(b, set()).add(a)
 
     # ---- queries --------------------------------------------------------------------------------------------
     def pose(self, object_id: int) -> tuple[np.ndarray, np.ndarray]:
@@ -199,18 +291,22 @@ class Simulator:
         return np.array(pos), np.array(orn)
 
     # ---- pushing --------------------------------------------------------------------------------------------
-    def push(self, object_id: int, point, impulse) -> Trajectory:
+    def push(self, object_id: int, point, impulse, events: bool = False) -> Trajectory:
         """Apply ``impulse`` (N s, world frame) at world ``point`` of the object, from the settled state.
 
         The impulse is applied before tick 1 as an instantaneous change of momentum (dv = J / m,
         dw = I^-1 (r x J)); the run ends when the object rests (both L1 norms under the thresholds) or at the
-        tick cap.
+        tick cap. ``events``: also record :class:`PushEvents` (contacts are read at every tick).
         """
         p, c = self.p, self.config
         obj = self.scene.object(object_id)  # a SceneError naming the known ids if there is no such object
         point, impulse = self._check_push(obj, point, impulse)
         self._call(p.restoreState, self._state)
         body = self.body_of[object_id]
+        start_pos, start_orn = self._call(p.getBasePositionAndOrientation, body)
+        touched: set[int] = set()
+        resting = self._resting.get(body, set())
+        contacts = p.getContactPoints
         position = np.zeros((c.max_ticks, 3))
         orientation = np.zeros((c.max_ticks, 4))
         linear = np.zeros((c.max_ticks, 3))
@@ -228,6 +324,12 @@ class Simulator:
             lin, ang = get_velocity(body, physicsClientId=cid)
             position[n], orientation[n], linear[n], angular[n] = pos, orn, lin, ang
             n += 1
+            if events:
+                for contact in contacts(bodyA=body, physicsClientId=cid):
+                    other = contact[2]
+                    if contact[8] <= TOUCH_M and (other not in resting or (abs(contact[7][2]) < SIDE_NORMAL_Z
+                                                                           and contact[9] > PRESS_N)):
+                        touched.add(other)
             if n >= c.min_ticks and (
                 abs(lin[0]) + abs(lin[1]) + abs(lin[2]) < c.rest_linear
                 and abs(ang[0]) + abs(ang[1]) + abs(ang[2]) < c.rest_angular
@@ -235,6 +337,8 @@ class Simulator:
                 rested = True
                 break
         traj = Trajectory(position[:n], orientation[:n], linear[:n], angular[:n], rested)
+        if events:
+            traj.events = self._events(obj, body, np.array(start_pos), np.array(start_orn), traj, touched)
         finite = np.isfinite(np.concatenate([traj.position, traj.orientation, traj.linear_velocity,
                                              traj.angular_velocity], axis=1)).all(axis=1)
         if not finite.all():
@@ -242,6 +346,21 @@ class Simulator:
                                f"from tick {int(np.argmin(finite)) + 1} (impulse {impulse.tolist()} N s at "
                                f"{point.tolist()})")
         return traj
+
+    def _events(self, obj, body: int, start_pos, start_orn, traj: Trajectory, new_contacts: set[int]) -> PushEvents:
+        id_of = {b: o for o, b in self.body_of.items()}
+        walls = set(self.walls)
+        displacement = float(np.linalg.norm(traj.position[-1] - start_pos)) if traj.ticks else 0.0
+        start_low = float(_lowest_z(start_pos[None], start_orn[None], obj.box.half_extents)[0])
+        # where it ends, not its deepest point: a box that topples onto the floor dips into it for a few ticks
+        lowest = float(_lowest_z(traj.position[-1:], traj.orientation[-1:], obj.box.half_extents)[0]) \
+            if traj.ticks else start_low
+        tilt = float(_tilt_deg(traj.orientation).max()) if traj.ticks else 0.0
+        return PushEvents(
+            moved=displacement > MOVED_M, displacement_m=displacement,
+            touched_wall=bool(new_contacts & walls),
+            touched_objects=tuple(sorted(id_of[b] for b in new_contacts if b in id_of and b != body)),
+            fell=lowest < start_low - FELL_M, max_tilt_deg=tilt, toppled=tilt > TOPPLE_DEG)
 
     def _check_push(self, obj, point, impulse) -> tuple[np.ndarray, np.ndarray]:
         """(point, impulse) as float arrays; PhysicsError if either is out of the module's bounds."""

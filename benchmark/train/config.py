@@ -39,7 +39,7 @@ class RunConfig:
     model_kwargs: dict = field(default_factory=dict)  # extra arguments of the model factory
     pretrained: str = "none"  # image / force tower init: "none" | "imagenet" | path to a state dict
     data: str | None = None  # dataset folder; None: the default dataset (built on first use)
-    default_scenes: int = 200  # scenes of the default procedural dataset when it is built on first use
+    default_scenes: int = 960  # scenes of the default procedural dataset when built on first use (the standard preset)
     # -- inputs: the data module's own config; its flat keys (INPUT_KEYS, with their defaults here) are
     #    seed: seeds python, numpy, torch (lightning.seed_everything), the shuffle and the mirror coin flips;
     #    input_size: model input, px: an int (square) or [H, W]; batch_size: training batch; eval_batch_size:

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmark.data.format import load_manifest
+from benchmark.data.format import dataset_key, load_manifest
 from benchmark.errors import CheckpointError, ConfigError
 from benchmark.files.atomic import write_json, write_text
 from benchmark.train.config import RunConfig, config_yaml, flat_params
@@ -98,8 +98,9 @@ def ensure_dataset(config: RunConfig, progress: bool = True) -> Path:
         from benchmark.data.build import BuildConfig, build_dataset
         from benchmark.sources import ProceduralSource
 
-        log(f"default dataset {path} not found: building it ({config.default_scenes} procedural scenes, "
-            "2 workers; a few minutes, once)")
+        log(f"default dataset {path} not found: building it ({config.default_scenes} procedural scenes, 2 workers; "
+            "about 20 minutes on 2 cores, once; `forscene-bench data build --preset tiny --out DIR` and `--data DIR` "
+            "for a first try in a minute)")
         build_dataset(ProceduralSource(scenes=config.default_scenes), path, BuildConfig(seed=0), workers=2,
                       progress=progress)
     load_manifest(path)
@@ -109,7 +110,7 @@ def ensure_dataset(config: RunConfig, progress: bool = True) -> Path:
 def _run_tags(config: RunConfig, manifest: dict) -> dict:
     """The tags that identify "the same run" for --resume."""
     return {"forscene.model": config.model, "forscene.profile": config.profile, "seed": config.seed,
-            "dataset.checksum": manifest["checksum"]}
+            "dataset.id": dataset_key(manifest)}
 
 
 def _check_checkpoint_archive(path: Path) -> None:
@@ -162,7 +163,7 @@ def _open_run(tracker, config: RunConfig, manifest: dict, runs_dir: Path, resume
             raise CheckpointError(
                 f"--resume: no unfinished run with a checkpoint of model {config.model!r}, profile "
                 f"{config.profile!r}, seed {config.seed}, held_out {config.held_out} on dataset "
-                f"{manifest['checksum'][:12]} in {tracker.uri}")
+                f"{dataset_key(manifest)[:12]} in {tracker.uri}")
         run = candidates[0]
     else:
         try:
@@ -202,8 +203,8 @@ def _provenance_tags(config: RunConfig, manifest: dict, data: Path, run_dir: Pat
     from benchmark.tracking import git_commit, hardware
 
     return {
-        "dataset.checksum": manifest["checksum"], "dataset.format_version": manifest["format_version"],
-        "dataset.path": str(data.resolve()), "dataset.source": manifest.get("source", ""),
+        "dataset.id": dataset_key(manifest), "dataset.checksum": manifest["checksum"],
+        "dataset.format_version": manifest["format_version"], "dataset.path": str(data.resolve()), "dataset.source": manifest.get("source", ""),
         "package.version": __version__, "git.commit": str(git_commit()), "seed": config.seed,
         "forscene.run_dir": str(run_dir.resolve()), **hardware(),
     }
@@ -304,19 +305,25 @@ def _start_outputs(config, tracker, run_dir, data, manifest, resume_ckpt, counts
 
 def _finish(config, tracker, run_id, run_dir, data, train, test, preds, step: int, t0, extra=(),
             alternatives=None) -> RunResult:
-    """Evaluate ``preds`` (test-table order) beside the floors; write and log metrics, predictions, figures."""
+    """Evaluate ``preds`` (test-table order) beside the floors; write and log metrics, predictions, figures.
+    With the dataset's outcome distributions and subsets (format 3) their metrics come too (``test/expected_exact``,
+    ``test/scene_decided/exact``, ...; ``benchmark.eval.outcomes``)."""
     from benchmark.data.format import labels_of
     from benchmark.eval.metrics import evaluate
+    from benchmark.eval.outcomes import evaluation_inputs
     from benchmark.eval.rules import score_floors
 
     truth = labels_of(test)
-    metrics = evaluate(truth, preds, test["category"].to_numpy())
-    floors = score_floors(train, test, config.seed, data)
+    inputs = evaluation_inputs(data, test)  # outcomes and subsets of the test pushes; None where the dataset lacks them
+    metrics = evaluate(truth, preds, test["category"].to_numpy(), **inputs)
+    floors = score_floors(train, test, config.seed, data, **inputs)
     artifacts = [*_write_outputs(run_dir, config, data, test, preds, metrics, floors), *extra]
     tracker.log_metrics({f"test/{k}": v for k, v in metrics.items()}, step=step)
     held = test["category"].to_numpy() == config.held_out  # (N,) the held-out category's test pushes
     if config.held_out is not None and held.any():
-        tracker.log_metrics({f"test_held_out/{k}": v for k, v in evaluate(truth[held], preds[held]).items()}, step=step)
+        outcomes = None if inputs["outcomes"] is None else inputs["outcomes"].select(held)
+        tracker.log_metrics({f"test_held_out/{k}": v for k, v in evaluate(truth[held], preds[held],
+                                                                          outcomes=outcomes).items()}, step=step)
     for name, m in floors.items():
         tracker.log_metrics({f"floor/{name}/{k}": v for k, v in m.items()}, step=step)
     tracker.log_metrics({"global_step": step}, step=step)
