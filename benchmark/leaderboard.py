@@ -46,7 +46,7 @@ import numpy as np
 
 EXPERIMENT = "forscene-bench"
 LEADERBOARD_EXPERIMENT = "forscene-bench-leaderboard"
-COLUMNS = ("exact", "exact_moving", "edit_1", "knear_1")
+COLUMNS = ("exact", "exact_moving", "edit_1", "knear_1", "expected_exact", "normalised_exact", "scene_decided/exact")
 TITLES = {"exact": "exact", "exact_moving": "exact_moving", "edit_1": "edit ≤ 1", "knear_1": "k-nearest 1"}
 ALPHA = 0.05  # a row whose p against the best is below this is marked significantly worse
 REFERENCE = "reference.yaml"  # the paper's numbers: package data of benchmark (pyproject.toml), beside this file
@@ -462,6 +462,9 @@ def zoo_display(df):
             "paper ¹": fmt(r["paper_exact"]),
             "edit ≤ 1": fmt(r["edit_1_mean"], r["edit_1_std"]), "paper edit ≤ 1 ¹": fmt(r["paper_edit_1"]),
             "k-nearest 1": fmt(r["knear_1_mean"], r["knear_1_std"]),
+            "expected ³": fmt(r["expected_exact_mean"], r["expected_exact_std"]),
+            "normalised ³": fmt(r["normalised_exact_mean"], r["normalised_exact_std"]),
+            "exact, scene-decided ³": fmt(r["scene_decided/exact_mean"], r["scene_decided/exact_std"]),
             "Δ exact to best": ("-" if math.isnan(r["delta_exact_to_best"])
                                 else f"{round(r['delta_exact_to_best'], 1) + 0.0:+.1f}"),
             "p vs best ²": _p_text(r),
@@ -546,6 +549,10 @@ def _footnotes(reference: dict) -> list[str]:
     lines.append(f"² Paired bootstrap of per-push exact correctness (a method's runs averaged per push) against the "
                  f"best row that is not a ceiling, on the same test pushes, 10,000 resamples; * p < {ALPHA}. "
                  "Δ exact to best: the row's mean minus the best's, points.")
+    lines.append("³ Format 3 datasets: `expected` is the share of the predicted sequence among each test push's "
+                 "re-simulations under the perception-limit noise, `normalised` that over `ceiling_exact` (the best "
+                 "any predictor can do), `exact, scene-decided` exact on the pushes whose label differs from their "
+                 "free-space label (docs/dataset.md). `-` on older datasets.")
     lines.append("Held-out tables: drop = its test pushes' exact when every category is seen minus when it is held out.")
     return lines
 

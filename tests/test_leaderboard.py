@@ -244,21 +244,17 @@ def test_a_bad_submission_is_refused_with_one_line(board, tmp_path, capsys):
     assert rc == 2 and "1 test push ids missing" in err
 
 
-def test_committed_leaderboard_agrees_with_the_expected_numbers():
-    """leaderboards/expected.csv (what `leaderboard --check` reads) and the committed leaderboard.csv agree."""
-    expected = pd.read_csv(REPO / "leaderboards" / "expected.csv", keep_default_na=False)
-    assert list(expected.columns) == ["dataset", "method", "held_out", "metric", "expected", "tolerance"]
-    zoo_csv = pd.read_csv(REPO / "leaderboards" / "default" / "leaderboard.csv")
-    held_csv = pd.read_csv(REPO / "leaderboards" / "default" / "held_out.csv")
-    assert len(expected) > 0
-    for _, e in expected.iterrows():
-        if e["held_out"]:
-            rows = held_csv[(held_csv["method"] == e["method"]) & (held_csv["held_out"] == e["held_out"])]
-        else:
-            rows = zoo_csv[zoo_csv["method"] == e["method"]]
-        rows = rows[rows["dataset_checksum"].str.startswith(e["dataset"])]
-        assert len(rows) == 1, (e["method"], e["held_out"])
-        assert abs(rows.iloc[0][f"{e['metric']}_mean"] - e["expected"]) <= e["tolerance"], dict(e)
+def test_the_committed_leaderboard_is_generated_from_the_committed_records(tmp_path, monkeypatch):
+    """leaderboards/default/ is what `leaderboard --records leaderboards/results` writes today: a record added,
+    removed or edited without regenerating the tables (or a change to how the tables are made) fails here. Whether
+    the records themselves re-score against a freshly built dataset is CI's check (.ci/run)."""
+    monkeypatch.chdir(REPO)  # the page names the records folder as given: leaderboards/results
+    rc, out = run_cli(["leaderboard", "--records", "leaderboards/results", "--out", str(tmp_path)])
+    assert rc == 0, out
+    committed = REPO / "leaderboards" / "default"
+    pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "leaderboard.csv"), pd.read_csv(committed / "leaderboard.csv"))
+    assert (tmp_path / "leaderboard.md").read_text() == (committed / "leaderboard.md").read_text()
+    assert sorted(p.name for p in (tmp_path / "plots").iterdir()) == sorted(p.name for p in (committed / "plots").iterdir())
 
 
 def test_nearest_neighbour_seeds_are_one_method_whatever_feature_run_they_read():
