@@ -99,7 +99,7 @@ def cmd_simulate(args) -> int:
     import numpy as np
 
     from benchmark.data.build import BuildConfig, OutcomeConfig, outcome_distribution
-    from benchmark.data.build import _label as label_of
+    from benchmark.data.build import trajectory_label as label_of
     from benchmark.labels.directions import describe
     from benchmark.sim.physics import Simulator, free_space_scene
     from benchmark.scenes.model import load_scene

@@ -140,7 +140,8 @@ def _label_physics(config: BuildConfig) -> PhysicsConfig:
     return replace(config.physics, max_ticks=min(config.physics.max_ticks, max(config.labels.sample_ticks)))
 
 
-def _label(traj, config: BuildConfig) -> np.ndarray:
+def trajectory_label(traj, config: BuildConfig) -> np.ndarray:
+    """The label sequence of a simulated push under the build's quantiser (stop speed, sample ticks)."""
     return label_sequence(traj.sampled_velocities(config.labels.sample_ticks), config.labels.stop_speed)
 
 
@@ -159,7 +160,7 @@ def outcome_distribution(scene, pushes: list, rng: np.random.Generator, config: 
             for i, (object_id, point, impulse) in enumerate(pushes):
                 if object_id in moved:
                     point = carry_point(point, *moved[object_id])
-                key = tuple(int(v) for v in _label(sim.push(object_id, point, impulse), config))
+                key = tuple(int(v) for v in trajectory_label(sim.push(object_id, point, impulse), config))
                 counts[i][key] = counts[i].get(key, 0) + 1
     return counts
 
@@ -214,13 +215,14 @@ def simulate_scene(images: SceneImages, rng: np.random.Generator, config: BuildC
             t1 = time.perf_counter()
             free, offset = free_space_scene(scene, obj.id)
             with Simulator(free, label_physics) as alone:
-                free_labels = [_label(alone.push(obj.id, push.point + offset, push.impulse), config)
+                free_labels = [trajectory_label(alone.push(obj.id, push.point + offset, push.impulse), config)
                                for push in pushes]
             timings["push_s"] = timings.get("push_s", 0.0) + t1 - t0
             timings["free_s"] = timings.get("free_s", 0.0) + time.perf_counter() - t1
             timings["pushes"] = timings.get("pushes", 0) + len(pushes)
             for push, traj, free_label in zip(pushes, trajs, free_labels):
-                row = _push_row(scene, obj, push, box2d, split, traj, _label(traj, config), free_label, config)
+                label = trajectory_label(traj, config)
+                row = _push_row(scene, obj, push, box2d, split, traj, label, free_label, config)
                 rows.append(row)
                 pushed.append((obj.id, push.point, push.impulse))
                 key = row["push_id"].replace("/", ":")
@@ -469,7 +471,7 @@ def gather(source: SceneSource, out: Path, config: BuildConfig, digest: str, met
             "stop_class": STOP,
             "sequence_length": SEQUENCE_LENGTH,
             "directions": DIRECTIONS.round(12).tolist(),
-            "convention": "docs/conventions.md: 0-7 horizontal azimuth 0..315 (0 = +x, 90 = +y away from camera, "
+            "convention": "benchmark/labels/directions.py: 0-7 horizontal azimuth 0..315 (0 = +x, 90 = +y away from camera, "
                           "CCW from above), 8-15 same azimuths 45 deg below horizontal, 16 down, 17 stop; largest "
                           "cosine; speed < stop_speed -> stop; ends at first stop; padded with stop",
             "stop_speed": config.labels.stop_speed,
