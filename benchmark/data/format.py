@@ -241,20 +241,27 @@ def load_manifest(path: str | os.PathLike) -> dict:
     return m
 
 
-def load_pushes(path: str | os.PathLike):
-    """The push table of a dataset folder as a pandas DataFrame (manifest checked first)."""
+def _read_table(table_path: Path, columns: list[str], what: str):
+    """A parquet table with (at least) ``columns``; DatasetError naming the file when it is missing, unreadable
+    or lacks a column (``what``: "push table", "outcome table")."""
     import pandas as pd
 
-    load_manifest(path)
-    table_path = Path(path) / "pushes.parquet"
     try:
         table = pd.read_parquet(table_path)
+    except FileNotFoundError:
+        raise DatasetError(f"{table_path}: missing; rebuild the dataset") from None
     except Exception as e:  # pyarrow raises several types for a corrupt file
-        raise DatasetError(f"{table_path}: unreadable push table ({e})") from None
-    missing = [c for c in PUSH_COLUMNS if c not in table.columns]
+        raise DatasetError(f"{table_path}: unreadable {what} ({e})") from None
+    missing = [c for c in columns if c not in table.columns]
     if missing:
-        raise DatasetError(f"{table_path}: the push table lacks column(s) {', '.join(missing)}")
+        raise DatasetError(f"{table_path}: the {what} lacks column(s) {', '.join(missing)}")
     return table
+
+
+def load_pushes(path: str | os.PathLike):
+    """The push table of a dataset folder as a pandas DataFrame (manifest checked first)."""
+    load_manifest(path)
+    return _read_table(Path(path) / "pushes.parquet", PUSH_COLUMNS, "push table")
 
 
 def check_push_columns(path: str | os.PathLike) -> None:
@@ -274,20 +281,8 @@ def check_push_columns(path: str | os.PathLike) -> None:
 
 def load_outcome_table(path: str | os.PathLike):
     """The outcome table of a dataset folder (``OUTCOME_COLUMNS``), a pandas DataFrame; DatasetError if it is
-    missing or unreadable."""
-    import pandas as pd
-
-    table_path = Path(path) / "outcomes.parquet"
-    try:
-        table = pd.read_parquet(table_path)
-    except FileNotFoundError:
-        raise DatasetError(f"{table_path}: missing (a format-3 dataset has one); rebuild the dataset") from None
-    except Exception as e:  # pyarrow raises several types for a corrupt file
-        raise DatasetError(f"{table_path}: unreadable outcome table ({e})") from None
-    missing = [c for c in OUTCOME_COLUMNS if c not in table.columns]
-    if missing:
-        raise DatasetError(f"{table_path}: the outcome table lacks column(s) {', '.join(missing)}")
-    return table
+    missing (a format-3 dataset has one), unreadable or lacks a column."""
+    return _read_table(Path(path) / "outcomes.parquet", OUTCOME_COLUMNS, "outcome table")
 
 
 def dataset_key(manifest: dict) -> str:

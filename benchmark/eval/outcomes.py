@@ -76,18 +76,13 @@ def merge_entries(row: np.ndarray, sequences: np.ndarray, weight: np.ndarray) ->
 
 
 def load_outcomes(data_dir: str | os.PathLike):
-    """The outcome table ``outcomes.parquet`` of a dataset folder as a pandas DataFrame, or None if it has none."""
-    import pandas as pd
+    """The outcome table ``outcomes.parquet`` of a dataset folder as a pandas DataFrame
+    (``benchmark.data.format.load_outcome_table``), or None if it has none (an older format)."""
+    from benchmark.data.format import load_outcome_table
 
-    from benchmark.errors import DatasetError
-
-    path = Path(data_dir) / OUTCOMES_FILE
-    if not path.is_file():
+    if not (Path(data_dir) / OUTCOMES_FILE).is_file():
         return None
-    try:
-        return pd.read_parquet(path)
-    except Exception as e:  # pyarrow raises several types for a corrupt file
-        raise DatasetError(f"{path}: unreadable outcome table ({e})") from None
+    return load_outcome_table(data_dir)
 
 
 def outcomes_of(test_table, outcome_table) -> Outcomes | None:
