@@ -111,6 +111,14 @@ class RegressionNet(nn.Module):
         recipe's decoding hook)."""
         return decode(output, self.config.stop_speed)
 
+    @staticmethod
+    def mirror_output(output: torch.Tensor) -> torch.Tensor:
+        """The velocities (B, steps, 3) predicted for a push's mirror image, mapped back to the push: x -> -x (the
+        mirror of ``benchmark.inputs.batch.mirror_``); the recipe's ``eval_mirror`` averages them with the push's."""
+        back = output.clone()
+        back[..., 0] = -back[..., 0]
+        return back
+
     @torch.no_grad()
     def predict(self, batch: dict[str, torch.Tensor], stop_speed: float | None = None) -> torch.Tensor:
         """Labels (B, steps) int64 on the model's device: :func:`decode` of the predicted velocities.

@@ -8,7 +8,8 @@ method ``NAME (submission)``, one run per seed:
 
 * tags ``forscene.submission=true``, ``forscene.model=NAME``, ``forscene.profile=submission``, ``seed``,
   ``dataset.id`` / ``dataset.checksum`` / ``dataset.format_version`` / ``dataset.source`` / ``dataset.path``,
-  ``submission.file`` and ``submission.file_sha256``, and every meta key as ``meta.<key>`` (nested keys
+  ``submission.file`` and ``submission.file_sha256``, the protocol tags (``forscene.protocol=submitted``:
+  a submission sits beside every network protocol; ``benchmark.train.protocol``), and every meta key as ``meta.<key>`` (nested keys
   joined by dots);
 * params ``n_train`` / ``n_val`` / ``n_test``; metrics ``test/*`` (every evaluator key) and ``floor/*`` (the
   floor rules fitted on the training split, as in every run);
@@ -23,6 +24,8 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
+
+from benchmark.train.protocol import SUBMITTED, Protocol
 
 RECOMMENDED_META = ("method", "authors", "contact", "package_version", "external_data", "tuned_on", "seeds",
                     "parameters", "hardware", "command", "url")
@@ -108,6 +111,7 @@ def submit(data, predictions, name: str, *, meta_path=None, seed: int = 0, track
         "dataset.format_version": manifest["format_version"], "dataset.source": manifest.get("source", ""), "dataset.path": str(data.resolve()),
         "submission.file": predictions.name, "submission.file_sha256": file_sha,
         "package.version": __version__, "git.commit": str(git_commit()),
+        **Protocol(SUBMITTED, str(meta.get("test_time_augmentation", "none"))).tags(),  # what the author declares
         **{f"meta.{k}": v for k, v in _flat(meta).items()}})
     status = "FAILED"
     try:

@@ -38,6 +38,12 @@ defaults:
   pretrained: none
   val_every_n_epochs: 2
   checkpoint_every_n_steps: 100
+  # the protocol of every network row (benchmark/train/protocol.py, docs/protocol.md): test the last weights with
+  # the mirror average; validate at steps 400, 800 and 1200 without acting on it, so the choice can be re-made on
+  # validation from any finished run (experiments/protocol_on_val.py)
+  model_selection: false
+  eval_mirror: true
+  val_every_n_steps: 400
   model_kwargs:
     fc_width: 512
     hidden: 256
@@ -60,8 +66,6 @@ models:
     #   tests/test_training.py): per step on synthetic batches, 2 threads, alexnet_depth 328 -> 234 ms, resnet_depth
     #   658 -> 575 ms (speed/bench_training.py model_throughput); for the 10-minute budget on 2 CPU cores
     force_warmup_steps: 600
-    eval_mirror: true
-    model_selection: false
     fused_optimizer: true
   "resnet*":  # the paper_four settings above, and batches of 16 for the 10-minute budget on 2 CPU cores: a ResNet-18
     # step costs ~2.5x an AlexNet one here (at batch 32, 1,200 steps: resnet_depth 1,018 s alone on a slow day).

@@ -68,8 +68,11 @@ class RunConfig:
     ema_decay: float = 0.0  # > 0: validate, select and test an exponential moving average of the weights,
     #    updated after every optimiser step with this decay (0.995: about the last 200 steps); 0: the raw weights
     # -- schedule of evaluation and checkpoints
-    model_selection: bool = True  # test the checkpoint of best val exact; false: the last weights, no validation
+    model_selection: bool = True  # test the checkpoint of best val exact; false: the last weights
     val_every_n_epochs: int = 1  # validate (and keep the best checkpoint by val exact) every N epochs
+    val_every_n_steps: int = 0  # > 0: validate every N optimiser steps instead (across epochs), also when
+    #    model_selection is false (then the validations only record: benchmark.train.protocol); 0: by epochs, and
+    #    no validation at all without model_selection
     checkpoint_every_n_steps: int = 50  # write last.ckpt every N steps (what --resume continues from)
     # -- execution
     precision: str = "32-true"  # Lightning precision ("bf16-mixed", "16-mixed" on a GPU)
@@ -392,6 +395,10 @@ def check_config(config: RunConfig) -> None:
         raise ConfigError("lr and lr_final must be positive")
     if config.val_every_n_epochs < 1 or config.checkpoint_every_n_steps < 1:
         raise ConfigError("val_every_n_epochs and checkpoint_every_n_steps must be >= 1")
+    if config.val_every_n_steps < 0:
+        raise ConfigError(f"val_every_n_steps must be >= 0 (0: validate by epochs), got {config.val_every_n_steps}")
+    if config.val_every_n_steps and "val" in config.train_splits:
+        raise ConfigError("train_splits holds val, so validations would score training pushes: set val_every_n_steps=0")
     if "test" in config.train_splits:
         raise ConfigError("train_splits may not hold the test split")
     if config.model_selection and "val" in config.train_splits:

@@ -16,11 +16,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytorch_lightning as pl
 import torch
 import torch.nn.functional as F
 
 from benchmark.errors import CheckpointError, ConfigError
+from benchmark.files.atomic import atomic_path
 from benchmark.train.config import RunConfig
 
 # ------------------------------------------------------------------------------------------ the model
@@ -101,6 +103,7 @@ class SequenceRecipe(pl.LightningModule):
         self.register_buffer("class_weights", class_weights)
         self._outputs: dict[str, list] = {"val": [], "test": []}
         self.val_metrics: dict[str, float] = {}
+        self.last_validation: dict | None = None  # the newest validation's per-push arrays (protocol.ValidationRecord)
         self.test_metrics: dict[str, float] = {}
         if config.channels_last:
             self.model = self.model.to(memory_format=torch.channels_last)
@@ -110,9 +113,9 @@ class SequenceRecipe(pl.LightningModule):
 
             self.ema = AveragedModel(self.model, multi_avg_fn=get_ema_multi_avg_fn(config.ema_decay), use_buffers=True)
             self.ema.requires_grad_(False)  # not a parameter of the optimiser (configure_optimizers) nor of DDP
-        if config.eval_mirror and hasattr(self.model, "decode_output"):
-            raise ConfigError(f"eval_mirror: model {config.model!r} decodes its own output (not sequence logits), "
-                              "so there is no mirror average to take; set eval_mirror=false")
+        if config.eval_mirror and hasattr(self.model, "decode_output") and not hasattr(self.model, "mirror_output"):
+            raise ConfigError(f"eval_mirror: model {config.model!r} decodes its own output (not sequence logits) and "
+                              "has no mirror_output, so there is no mirror average to take; set eval_mirror=false")
 
     def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """The training network's output; in evaluation (``not self.training``) the weight average's where there is
@@ -145,7 +148,9 @@ class SequenceRecipe(pl.LightningModule):
     def decode(self, output: torch.Tensor, mirrored: torch.Tensor | None = None) -> torch.Tensor:
         """(B, T) int64 labels: the model's ``decode_output(output)`` if it has one, else greedy argmax (of the
         mean with the mirror image's softmax when ``mirrored``, the model's output on ``batch["mirrored"]``)."""
-        if hasattr(self.model, "decode_output"):
+        if hasattr(self.model, "decode_output"):  # mirror average: of the outputs, the mirror's mapped back
+            if mirrored is not None:
+                output = (output + self.model.mirror_output(mirrored)) / 2
             return self.model.decode_output(output)
         return predict_labels(self._logits(output), None if mirrored is None else self._logits(mirrored))
 
@@ -163,7 +168,11 @@ class SequenceRecipe(pl.LightningModule):
         output = self(batch)
         loss = self.output_loss(output, batch)
         self.log(f"{stage}/loss", loss, on_step=False, on_epoch=True, batch_size=len(batch["labels"]), sync_dist=True)
-        self._outputs[stage].append((batch["row"], self._decode_batch(batch, output), batch["labels"]))
+        if "mirrored" in batch:  # eval_mirror: the protocol's mirror average, and the push alone beside it
+            pred, plain = self.decode(output, self(batch["mirrored"])), self.decode(output)
+        else:
+            pred = plain = self.decode(output)
+        self._outputs[stage].append((batch["row"], pred, batch["labels"], plain))
 
     def validation_step(self, batch, batch_idx):
         self._eval_step(batch, "val")
@@ -175,21 +184,31 @@ class SequenceRecipe(pl.LightningModule):
         """Decoded labels of one batch: ``{"row": (B,) rows of the split, "pred": (B, 6) int64}`` on the CPU."""
         return {"row": batch["row"].cpu(), "pred": self._decode_batch(batch, self(batch)).cpu()}
 
-    def _gather(self, stage: str) -> tuple[torch.Tensor, torch.Tensor]:
-        """(predictions, labels) of the stage over every process, one per split row, in row order (CPU)."""
-        rows, preds, labels = (torch.cat(x) for x in zip(*self._outputs[stage]))
+    def _gather(self, stage: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(predictions, labels, predictions without test-time augmentation) of the stage over every process, one
+        per split row, in row order (CPU)."""
+        rows, preds, labels, plain = (torch.cat(x) for x in zip(*self._outputs[stage]))
         self._outputs[stage] = []
         if self.trainer.world_size > 1:  # (world, n, ...) -> (world * n, ...): every process's rows
-            rows, preds, labels = (t.flatten(0, 1) for t in self.all_gather((rows, preds, labels)))
+            rows, preds, labels, plain = (t.flatten(0, 1) for t in self.all_gather((rows, preds, labels, plain)))
         rows, first = unique_first(rows)
-        return preds[first].cpu(), labels[first].cpu()
+        return preds[first].cpu(), labels[first].cpu(), plain[first].cpu()
 
     def _epoch_metrics(self, stage: str) -> dict[str, float]:
+        """``{stage}/exact`` ... of the protocol's predictions; with ``eval_mirror`` also ``{stage}/no_tta/exact`` ...,
+        the same weights without the mirror average (what validation compares the two protocols by)."""
         from benchmark.eval.metrics import evaluate
 
-        preds, labels = self._gather(stage)
+        preds, labels, plain = self._gather(stage)
+        keys = ("exact", "exact_moving", "knear_1", "edit_1")
         m = evaluate(labels.numpy(), preds.numpy())
-        return {f"{stage}/{k}": float(m[k]) for k in ("exact", "exact_moving", "knear_1", "edit_1")}
+        out = {f"{stage}/{k}": float(m[k]) for k in keys}
+        if self.config.eval_mirror:
+            m = evaluate(labels.numpy(), plain.numpy())
+            out.update({f"{stage}/no_tta/{k}": float(m[k]) for k in keys})
+        if stage == "val":
+            self.last_validation = {"pred": preds.numpy(), "pred_no_tta": plain.numpy(), "labels": labels.numpy()}
+        return out
 
     def on_validation_epoch_end(self) -> None:
         if self._outputs["val"]:
@@ -298,8 +317,6 @@ def atomic_checkpoint_io():
     killed while writing leaves the previous checkpoint whole (and a hidden temporary the next run removes)."""
     from lightning_fabric.plugins.io.torch_io import TorchCheckpointIO
 
-    from benchmark.files.atomic import atomic_path
-
     class AtomicCheckpointIO(TorchCheckpointIO):
         def save_checkpoint(self, checkpoint, path, storage_options=None) -> None:
             Path(path).parent.mkdir(parents=True, exist_ok=True)
@@ -339,22 +356,52 @@ def build_trainer(config: RunConfig, run_dir: Path | None, callbacks=(), progres
         ckpt_dir = Path(run_dir) / "checkpoints"
         cbs.append(ModelCheckpoint(dirpath=ckpt_dir, filename="last", every_n_train_steps=config.checkpoint_every_n_steps,
                                    save_top_k=1, monitor=None, enable_version_counter=False, save_on_train_epoch_end=False))
-        if config.model_selection:  # else no validation: the run tests its last weights (the paper's protocol)
+        if config.model_selection:  # else the run tests its last weights (the paper's protocol)
             cbs.append(ModelCheckpoint(dirpath=ckpt_dir, filename="best", monitor="val/exact", mode="max",
                                        save_top_k=1, save_weights_only=True, enable_version_counter=False))
+        if validates(config):
+            cbs.append(ValidationRecord(Path(run_dir) / "validation"))
     kwargs = {
         "max_steps": config.max_steps, "max_epochs": -1, "accelerator": config.accelerator,
         "devices": config.devices, "strategy": strategy, "precision": config.precision, "deterministic": "warn",
         "logger": False, "callbacks": cbs, "enable_checkpointing": run_dir is not None, "enable_progress_bar": bar,
-        "enable_model_summary": False, "check_val_every_n_epoch": config.val_every_n_epochs,
-        "num_sanity_val_steps": 0, "gradient_clip_val": config.gradient_clip,
+        "enable_model_summary": False, "num_sanity_val_steps": 0, "gradient_clip_val": config.gradient_clip,
         "default_root_dir": str(run_dir) if run_dir else None, "use_distributed_sampler": False,
-        "limit_val_batches": None if config.model_selection else 0,
+        "limit_val_batches": None if validates(config) else 0,
     }
+    if config.val_every_n_steps:  # every N optimiser steps, across epochs
+        kwargs.update(check_val_every_n_epoch=None, val_check_interval=config.val_every_n_steps)
+    else:
+        kwargs["check_val_every_n_epoch"] = config.val_every_n_epochs
     if strategy == "auto":
         kwargs["plugins"] = [atomic_checkpoint_io()]
     kwargs.update(overrides)
     return pl.Trainer(**kwargs)
+
+
+class ValidationRecord(pl.Callback):
+    """After every validation, ``<folder>/step<N>.npz`` with the per-push arrays ``pred`` (the protocol's
+    decoding), ``pred_no_tta`` (without the mirror average; the same as ``pred`` without ``eval_mirror``) and
+    ``labels``, in validation-table order (rank zero writes; atomically)."""
+
+    def __init__(self, folder):
+        self.folder = Path(folder)
+
+    def on_validation_end(self, trainer, pl_module) -> None:
+        last = getattr(pl_module, "last_validation", None)
+        if trainer.sanity_checking or not last or not trainer.is_global_zero:
+            return
+        self.folder.mkdir(parents=True, exist_ok=True)
+        path = self.folder / f"step{int(trainer.global_step):06d}.npz"
+        with atomic_path(path) as tmp:
+            with open(tmp, "wb") as f:
+                np.savez_compressed(f, **{k: np.asarray(v, dtype=np.int8) for k, v in last.items()})
+
+
+def validates(config: RunConfig) -> bool:
+    """Whether a run validates: to select its checkpoint (``model_selection``), or to record validation on a
+    fixed schedule (``val_every_n_steps``)."""
+    return bool(config.model_selection or config.val_every_n_steps)
 
 
 def load_checkpoint(path) -> tuple[torch.nn.Module, RunConfig]:

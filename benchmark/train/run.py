@@ -34,6 +34,7 @@ from benchmark.data.format import dataset_key, load_manifest
 from benchmark.errors import CheckpointError, ConfigError
 from benchmark.files.atomic import write_json, write_text
 from benchmark.train.config import RunConfig, config_yaml, flat_params
+from benchmark.train.protocol import protocol_tags
 
 DEFAULT_DATA = Path("data") / "forscene-procedural"  # relative to the current directory
 FIG6_SAMPLES = 12  # test samples in the Figure 6 grid
@@ -200,9 +201,10 @@ def _open_run(tracker, config: RunConfig, manifest: dict, runs_dir: Path, resume
 
 def _provenance_tags(config: RunConfig, manifest: dict, data: Path, run_dir: Path) -> dict:
     from benchmark import __version__
+    from benchmark.registry import model_entry
     from benchmark.tracking import git_commit, hardware
 
-    return {
+    return {**protocol_tags(config, model_entry(config.model).kind),
         "dataset.id": dataset_key(manifest), "dataset.checksum": manifest["checksum"],
         "dataset.format_version": manifest["format_version"], "dataset.path": str(data.resolve()), "dataset.source": manifest.get("source", ""),
         "package.version": __version__, "git.commit": str(git_commit()), "seed": config.seed,
