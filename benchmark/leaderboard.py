@@ -44,6 +44,8 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmark.train.protocol import JOINS_ANY, REFERENCE_PROTOCOL, protocol_of_run
+
 EXPERIMENT = "forscene-bench"
 LEADERBOARD_EXPERIMENT = "forscene-bench-leaderboard"
 COLUMNS = ("exact", "exact_moving", "edit_1", "knear_1", "expected_exact", "normalised_exact", "scene_decided/exact")
@@ -87,6 +89,18 @@ class Record:
     predictions: str | None = None  # a committed record's predictions file (benchmark.results)
     record_path: str | None = None  # a committed record's own file
     config: dict | None = None  # a committed record's run config
+    protocol: str = ""  # benchmark.train.protocol: "last+mirror", "rule", "submitted", ...
+    n_parameters: float | None = None  # a network's trainable parameters as run
+
+    @property
+    def variant(self) -> bool:
+        """Whether the run departs from its method's registered setting (an ablation or a probe: a network's
+        param that differs from its profile, a rule's model_kwargs): such rows go to the variants table."""
+        if self.kind == "submission":
+            return False
+        if self.kind != "network":
+            return self.label != self.model
+        return self.label != f"{self.model} · {self.tags.get('forscene.profile') or self.params.get('profile', '')}"
 
 
 def _paged(client, experiment_ids, query: str):
@@ -187,7 +201,8 @@ def collect(uri: str, experiment: str = EXPERIMENT) -> list[Record]:
             metrics={k[5:]: v for k, v in metrics.items() if k.startswith("test/")},
             held_metrics={k[14:]: v for k, v in metrics.items() if k.startswith("test_held_out/")},
             params=dict(r.data.params), start_time=int(r.info.start_time or 0), artifact_uri=r.info.artifact_uri,
-            run_dir=tags.get("forscene.run_dir"), tags=dict(tags), wall_s=metrics.get("wall_s")))
+            run_dir=tags.get("forscene.run_dir"), tags=dict(tags), wall_s=metrics.get("wall_s"),
+            protocol=protocol_of_run(tags, r.data.params, kind), n_parameters=metrics.get("model/n_parameters")))
     return out
 
 
@@ -322,10 +337,15 @@ class Group:
     records: list[Record]
     zoo: object = None  # pandas DataFrame, one row per method (numbers in percent)
     held_out: dict = field(default_factory=dict)  # method label -> pandas DataFrame (Table 2 layout)
+    protocol: str = ""  # the networks' protocol (benchmark.train.protocol); "" when the group has no network
+    primary: bool = True  # the dataset's first table (its reference protocol); False: another protocol's
+    variants: object = None  # pandas DataFrame: ablations and probes, each against its registered method
 
     @property
     def name(self) -> str:
-        return self.dataset_id[:12]
+        if self.primary:
+            return self.dataset_id[:12]
+        return f"{self.dataset_id[:12]}-{self.protocol.replace('+', '_')}"
 
     @property
     def n_test(self) -> int:
@@ -372,7 +392,61 @@ def zoo_table(records: list[Record], reference: dict, rng_seed: int = 0, n_boot:
                                     np.random.default_rng(rng_seed), n_boot or N_BOOT)
             df.loc[i, "delta_exact_to_best"] = -100.0 * test["delta"]  # the row minus the best, points
             df.loc[i, "p_vs_best"] = test["p"]
+    _delta_to_floor(df, scores, rng_seed, n_boot)
+    df["n_parameters"] = [_first([r.n_parameters for r in by_method[k]]) for k in _keys_in_order(df, by_method)]
+    df["wall_s_mean"] = [mean_std([r.wall_s for r in by_method[k] if r.wall_s is not None])[0]
+                         for k in _keys_in_order(df, by_method)]
+    df["hardware"] = [", ".join(sorted({hardware_of(r) for r in by_method[k]})) for k in _keys_in_order(df, by_method)]
     return df
+
+
+def _keys_in_order(df, by_method: dict) -> list[tuple]:
+    label_key = {runs[0].label: k for k, runs in by_method.items()}
+    return [label_key[m] for m in df["method"]]
+
+
+def _first(values):
+    values = [v for v in values if v is not None and not (isinstance(v, float) and math.isnan(v))]
+    return float(values[0]) if values else float("nan")
+
+
+def hardware_of(record: Record) -> str:
+    """The machine of a run in one line: its ``hardware`` tag, or (older records) what its details say."""
+    t = record.tags
+    if t.get("hardware"):
+        return t["hardware"]
+    if t.get("hardware.gpu"):
+        return f"GPU {t['hardware.gpu']}"
+    if t.get("hardware.cpu"):
+        return f"CPU {t['hardware.cpu']} x{t.get('hardware.cpu_count', '?')} (torch threads {t.get('hardware.torch_threads', '?')})"
+    return "-"
+
+
+def _delta_to_floor(df, scores: dict, rng_seed: int, n_boot: int | None) -> None:
+    """Columns ``floor``, ``delta_to_floor``, ``delta_to_floor_low`` / ``_high``: each row's exact minus the
+    strongest floor's (the floor row of highest mean exact), points, with the paired bootstrap's 95% interval over
+    the same test pushes (a method's runs averaged per push)."""
+    from benchmark.eval.significance import N_BOOT, paired_bootstrap
+
+    for c in ("delta_to_floor", "delta_to_floor_low", "delta_to_floor_high", "p_vs_floor"):
+        df[c] = float("nan")
+    df["floor"] = ""
+    floors = df[(df["kind"] == "floor") & df["method"].map(lambda m: scores[m] is not None)]
+    if floors.empty:
+        return
+    floor = floors.iloc[0]["method"]  # df is sorted by exact, highest first
+    df["floor"] = floor
+    f = scores[floor]
+    for i, m in df["method"].items():
+        if m == floor or scores[m] is None:
+            continue
+        common = f.index.intersection(scores[m].index)
+        if len(common) == 0:
+            continue
+        test = paired_bootstrap(f.loc[common].to_numpy(float), scores[m].loc[common].to_numpy(float),
+                                np.random.default_rng(rng_seed), n_boot or N_BOOT)
+        df.loc[i, ["delta_to_floor", "delta_to_floor_low", "delta_to_floor_high", "p_vs_floor"]] = (
+            100.0 * test["delta"], 100.0 * test["low"], 100.0 * test["high"], test["p"])
 
 
 def held_out_table(records: list[Record], label: str, reference: dict):
@@ -421,21 +495,75 @@ def held_out_table(records: list[Record], label: str, reference: dict):
 
 
 def build(records: list[Record], reference: dict, n_boot: int | None = None) -> list[Group]:
-    """The groups (one per dataset ID and format version), current format first, with their tables."""
+    """The groups, current format first: one per dataset ID and format version, and within a dataset one per
+    networks' protocol (the reference protocol first; rules and submissions sit in each). In each group the
+    main table holds the registered methods; ablations and probes (``Record.variant``) go to its variants table."""
     from benchmark.data.format import FORMAT_VERSION
 
     records = newest_per_seed(records)
-    groups: dict[tuple, list[Record]] = {}
+    datasets: dict[tuple, list[Record]] = {}
     for r in records:
-        groups.setdefault((r.dataset_id, r.format_version), []).append(r)
+        datasets.setdefault((r.dataset_id, r.format_version), []).append(r)
     out = []
-    for (identity, version), recs in sorted(groups.items(), key=lambda kv: (kv[0][1] != FORMAT_VERSION, -len(kv[1]), kv[0])):
-        g = Group(identity, version, recs[0].source, recs)
-        g.zoo = zoo_table(recs, reference, n_boot=n_boot)
-        for label in sorted({r.label for r in recs if r.held_out is not None}):
-            g.held_out[label] = held_out_table(recs, label, reference)
-        out.append(g)
+    for (identity, version), recs in sorted(datasets.items(),
+                                            key=lambda kv: (kv[0][1] != FORMAT_VERSION, -len(kv[1]), kv[0])):
+        own = [r for r in recs if r.kind == "network" and r.protocol not in JOINS_ANY]  # a protocol of its own
+        shared = [r for r in recs if r not in own]
+        counts = {p: sum(r.protocol == p for r in own) for p in {r.protocol for r in own}}
+        protocols = sorted(counts, key=lambda p: (p != REFERENCE_PROTOCOL, -counts[p], p)) or [""]
+        for i, protocol in enumerate(protocols):
+            members = shared + [r for r in own if r.protocol == protocol]
+            main = [r for r in members if not r.variant]
+            g = Group(identity, version, recs[0].source, members, protocol=protocol, primary=i == 0)
+            g.zoo = zoo_table(main, reference, n_boot=n_boot)
+            g.variants = variants_table([r for r in members if r.variant], main, n_boot=n_boot)
+            for label in sorted({r.label for r in main if r.held_out is not None}):
+                g.held_out[label] = held_out_table(main, label, reference)
+            out.append(g)
     return out
+
+
+def base_label(record: Record) -> str:
+    """The label of the registered method a variant departs from."""
+    if record.kind == "network":
+        return f"{record.model} · {record.tags.get('forscene.profile') or record.params.get('profile', '')}"
+    return record.model
+
+
+def variants_table(variants: list[Record], main: list[Record], rng_seed: int = 0, n_boot: int | None = None):
+    """Ablations and probes, one row per variant (all-seen runs): exact, expected and scene-decided exact (mean ±
+    std %), and the difference in exact to its registered method on the same pushes with the paired bootstrap's
+    95% interval (``-`` where that method has no runs here)."""
+    import pandas as pd
+
+    from benchmark.eval.significance import N_BOOT, paired_bootstrap
+
+    by_label: dict[str, list[Record]] = {}
+    for r in variants:
+        if r.held_out is None:
+            by_label.setdefault(r.label, []).append(r)
+    bases: dict[str, list[Record]] = {}
+    for r in main:
+        if r.held_out is None:
+            bases.setdefault(r.label, []).append(r)
+    rows = []
+    for label, runs in sorted(by_label.items()):
+        base = base_label(runs[0])
+        row = {"method": label, "base": base, "kind": runs[0].kind, "runs": len(runs),
+               "seeds": ",".join(sorted({r.seed for r in runs}, key=str))}
+        for c in ("exact", "expected_exact", "scene_decided/exact"):
+            row[f"{c}_mean"], row[f"{c}_std"] = mean_std([100.0 * r.metrics.get(c, float("nan")) for r in runs])
+        row["delta_to_base"] = row["delta_to_base_low"] = row["delta_to_base_high"] = float("nan")
+        mine, theirs = seed_share_by_push(runs), seed_share_by_push(bases.get(base, []))
+        if mine is not None and theirs is not None:
+            common = theirs.index.intersection(mine.index)
+            if len(common):
+                t = paired_bootstrap(theirs.loc[common].to_numpy(float), mine.loc[common].to_numpy(float),
+                                     np.random.default_rng(rng_seed), n_boot or N_BOOT)
+                row["delta_to_base"], row["delta_to_base_low"], row["delta_to_base_high"] = (
+                    100.0 * t["delta"], 100.0 * t["low"], 100.0 * t["high"])
+        rows.append(row)
+    return pd.DataFrame(rows)
 
 
 # ------------------------------------------------------------------------------------------- writing
@@ -465,11 +593,38 @@ def zoo_display(df):
             "expected ³": fmt(r["expected_exact_mean"], r["expected_exact_std"]),
             "normalised ³": fmt(r["normalised_exact_mean"], r["normalised_exact_std"]),
             "exact, scene-decided ³": fmt(r["scene_decided/exact_mean"], r["scene_decided/exact_std"]),
-            "Δ exact to best": ("-" if math.isnan(r["delta_exact_to_best"])
-                                else f"{round(r['delta_exact_to_best'], 1) + 0.0:+.1f}"),
-            "p vs best ²": _p_text(r),
+            f"Δ exact to {r.get('floor') or 'floor'} [95%] ²": _delta_text(r, "delta_to_floor",
+                                                                          "floor" if r["method"] == r.get("floor") else "-"),
+            "parameters": "-" if pd.isna(r.get("n_parameters")) else f"{r['n_parameters'] / 1e6:.2f}M",
+            "run time": _duration(r.get("wall_s_mean")),
+            "hardware": r.get("hardware") or "-",
         })
     return pd.DataFrame(rows)
+
+
+def _delta_text(row, key: str, empty: str = "-") -> str:
+    d = row.get(key, float("nan"))
+    if d is None or (isinstance(d, float) and math.isnan(d)):
+        return empty
+    lo, hi = row[f"{key}_low"], row[f"{key}_high"]
+    return f"{round(d, 1) + 0.0:+.1f} [{round(lo, 1) + 0.0:+.1f}, {round(hi, 1) + 0.0:+.1f}]"
+
+
+def _duration(seconds) -> str:
+    if seconds is None or (isinstance(seconds, float) and math.isnan(seconds)):
+        return "-"
+    return f"{seconds:.0f} s" if seconds < 120 else f"{seconds / 60:.1f} min"
+
+
+def variants_display(df):
+    """The variants table as printed."""
+    import pandas as pd
+
+    return pd.DataFrame([{
+        "variant": r["method"], "of": r["base"], "runs": int(r["runs"]),
+        "exact": fmt(r["exact_mean"], r["exact_std"]), "expected ³": fmt(r["expected_exact_mean"], r["expected_exact_std"]),
+        "exact, scene-decided ³": fmt(r["scene_decided/exact_mean"], r["scene_decided/exact_std"]),
+        "Δ exact to its method [95%] ²": _delta_text(r, "delta_to_base")} for _, r in df.iterrows()])
 
 
 def floor_margins(records: list[Record], floor: str = "force_direction"):
@@ -546,9 +701,11 @@ def _footnotes(reference: dict) -> list[str]:
     if readings:
         lines[0] += " It is printed beside both of our readings, and we claim neither."
         lines += [f"Reading `{k}`: {' '.join(str(v).split())}" for k, v in readings.items()]
-    lines.append(f"² Paired bootstrap of per-push exact correctness (a method's runs averaged per push) against the "
-                 f"best row that is not a ceiling, on the same test pushes, 10,000 resamples; * p < {ALPHA}. "
-                 "Δ exact to best: the row's mean minus the best's, points.")
+    lines.append("² The row's mean exact minus the strongest floor's (the rule of highest exact: what the force alone "
+                 "gives), points, and its 95% interval by a paired bootstrap of per-push exact correctness (a "
+                 "method's runs averaged per push) on the same test pushes, 10,000 resamples. An interval that "
+                 "holds 0 is no difference. In the variants table the same against the registered method the "
+                 "variant departs from. `leaderboard.csv` also has each row against the best row (`p_vs_best`).")
     lines.append("³ Format 3 datasets: `expected` is the share of the predicted sequence among each test push's "
                  "re-simulations under the perception-limit noise, `normalised` that over `ceiling_exact` (the best "
                  "any predictor can do), `exact, scene-decided` exact on the pushes whose label differs from their "
@@ -558,8 +715,10 @@ def _footnotes(reference: dict) -> list[str]:
 
 
 def _group_heading(g: Group) -> str:
-    return (f"Dataset `{g.name}` ({g.format_version}, {g.source or 'unknown source'}, {g.n_test:,} test pushes, "
-            f"{len(g.records)} runs)")
+    protocol = f", networks' protocol `{g.protocol}`" if g.protocol else ""
+    other = "" if g.primary else " — another protocol: not comparable with the table above"
+    return (f"Dataset `{g.dataset_id[:12]}` ({g.format_version}, {g.source or 'unknown source'}, {g.n_test:,} test "
+            f"pushes, {len(g.records)} runs{protocol}){other}")
 
 
 def write_outputs(groups: list[Group], out_dir, reference: dict, uri: str) -> list[Path]:
@@ -597,7 +756,14 @@ def write_outputs(groups: list[Group], out_dir, reference: dict, uri: str) -> li
             z.insert(0, "dataset_id", g.dataset_id)
             z.insert(1, "format_version", g.format_version)
             z.insert(2, "source", g.source)
+            z.insert(3, "protocol", g.protocol)
             csv_rows.append(z)
+        if g.variants is not None and not g.variants.empty:
+            shown = variants_display(g.variants)
+            md += ["### Ablations and probes", "",
+                   "Runs that depart from a registered method's setting; never ranked with the table above.", "",
+                   markdown_table(shown), ""]
+            html += ["<h3>Ablations and probes</h3>", shown.to_html(index=False, escape=True)]
         plots = write_plots(g, out_dir / "plots")
         for label, df in g.held_out.items():
             md += [f"### Held-out categories (the paper's Table 2): `{label}`", "", markdown_table(held_out_display(df)), ""]

@@ -34,10 +34,11 @@ import numpy as np
 from benchmark.data.format import dataset_key, labels_of, load_manifest, load_pushes
 from benchmark.errors import UserError
 from benchmark.files.atomic import atomic_path, write_json
+from benchmark.train.protocol import protocol_of_run
 
 RESULTS_FORMAT = "forscene-result/1"
 TOLERANCE = 1e-9  # a re-scored fraction must equal the recorded one to rounding
-RECORD_TAGS = ("package.version", "git.commit", "forscene.profile", "hardware.accelerator", "hardware.cpu",
+RECORD_TAGS = ("hardware", "package.version", "git.commit", "forscene.profile", "hardware.accelerator", "hardware.cpu",
                "hardware.threads", "hardware.platform", "forscene.protocol", "forscene.selection",
                "forscene.test_time_augmentation", "forscene.submission")
 NOT_RERUN = ("nearest_neighbour",)  # rules that read a trained network's features: re-scored, not re-fitted
@@ -86,7 +87,8 @@ def export_records(records: list, root, *, config_of=None) -> list[Path]:
         write_json(json_path, {
             "format": RESULTS_FORMAT, "run_id": r.run_id, "model": r.model, "label": r.label, "kind": r.kind,
             "seed": r.seed, "held_out": r.held_out, "dataset_id": r.dataset_id, "format_version": r.format_version,
-            "source": r.source, "start_time": r.start_time, "wall_s": r.wall_s,
+            "source": r.source, "start_time": r.start_time, "wall_s": r.wall_s, "n_parameters": r.n_parameters,
+            "protocol": r.protocol,
             "tags": {k: v for k, v in sorted(r.tags.items()) if k in RECORD_TAGS or k.startswith("hardware.")},
             "config": config_of(r), "params": dict(sorted(r.params.items())),
             "metrics": _json_safe(r.metrics), "held_metrics": _json_safe(r.held_metrics),
@@ -136,7 +138,8 @@ def load_records(root) -> list:
                 held_out=d["held_out"], metrics=_floats(d["metrics"]), held_metrics=_floats(d["held_metrics"]),
                 params=d["params"], start_time=int(d["start_time"]), artifact_uri="", run_dir=None,
                 tags=d["tags"], wall_s=d.get("wall_s"), predictions=str(path.with_name(d["predictions"])),
-                record_path=str(path), config=d.get("config")))
+                record_path=str(path), config=d.get("config"), n_parameters=d.get("n_parameters"),
+                protocol=protocol_of_run(d["tags"], d["params"], d["kind"])))
         except (KeyError, TypeError, AttributeError) as e:
             raise UserError(f"{path}: results record lacks field {e}") from None
     return out

@@ -61,7 +61,10 @@ def main() -> int:
     ap.add_argument("--data", required=True)
     ap.add_argument("--runs-dir", default="runs-reference")
     ap.add_argument("--only", nargs="*", help="models to run (default: all of the plan)")
+    ap.add_argument("--after", type=int, default=None, help="first wait for this process id to exit")
     args = ap.parse_args()
+    while args.after and Path(f"/proc/{args.after}").exists():
+        time.sleep(10)
     uri = f"sqlite:///{Path(args.runs_dir).resolve()}/mlflow.db"
     for model, seed, sets in plan():
         if args.only and model not in args.only:

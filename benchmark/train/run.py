@@ -407,7 +407,9 @@ def _train_and_test(config, tracker, run_id, run_dir, data, manifest, resume_ckp
               "resume": str(resume_ckpt) if resume_ckpt else None, "trainer_overrides": trainer_overrides}
     trainer = build_trainer(config, run_dir, callbacks=callbacks, progress=progress, ddp_worker=worker,
                             **trainer_overrides)
-    log(f"training {config.model} ({sum(p.numel() for p in recipe.model.parameters()):,} parameters) for "
+    n_parameters = sum(p.numel() for p in recipe.model.parameters() if p.requires_grad)
+    tracker.log_metrics({"model/n_parameters": n_parameters})
+    log(f"training {config.model} ({n_parameters:,} parameters) for "
         f"{config.max_steps} steps on {len(dm.splits['train'])} pushes at {config.size[0]}x{config.size[1]}"
         + (f", resuming from {resume_ckpt}" if resume_ckpt else ""))
     trainer.fit(recipe, datamodule=dm, ckpt_path=str(resume_ckpt) if resume_ckpt else None)
