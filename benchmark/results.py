@@ -80,6 +80,10 @@ def export_records(records: list, root, *, config_of=None) -> list[Path]:
             raise UserError(f"run {r.run_id} ({r.label}, seed {r.seed}): no predictions/test_predictions.parquet; "
                             "a committed record must carry its predictions")
         preds = pd.read_parquet(source)
+        config = config_of(r)
+        n_parameters = r.n_parameters
+        if n_parameters is None and r.kind == "network" and config:  # a run made before it logged the count
+            n_parameters = _count_parameters(config)
         json_path, parquet_path = record_paths(root, r)
         json_path.parent.mkdir(parents=True, exist_ok=True)
         with atomic_path(parquet_path) as tmp:  # as the run wrote it; rescore reads the labels from the dataset
@@ -87,15 +91,28 @@ def export_records(records: list, root, *, config_of=None) -> list[Path]:
         write_json(json_path, {
             "format": RESULTS_FORMAT, "run_id": r.run_id, "model": r.model, "label": r.label, "kind": r.kind,
             "seed": r.seed, "held_out": r.held_out, "dataset_id": r.dataset_id, "format_version": r.format_version,
-            "source": r.source, "start_time": r.start_time, "wall_s": r.wall_s, "n_parameters": r.n_parameters,
+            "source": r.source, "start_time": r.start_time, "wall_s": r.wall_s, "n_parameters": n_parameters,
             "protocol": r.protocol,
             "tags": {k: v for k, v in sorted(r.tags.items()) if k in RECORD_TAGS or k.startswith("hardware.")},
-            "config": config_of(r), "params": dict(sorted(r.params.items())),
+            "config": config, "params": dict(sorted(r.params.items())),
             "metrics": _json_safe(r.metrics), "held_metrics": _json_safe(r.held_metrics),
             "predictions": parquet_path.name,
         })
         written += [json_path, parquet_path]
     return written
+
+
+def _count_parameters(config: dict) -> int | None:
+    """The trainable parameters of the network ``config`` builds (no weights loaded)."""
+    from benchmark.errors import ForSceneError
+    from benchmark.train.config import RunConfig
+    from benchmark.train.recipe import build_model
+
+    try:
+        model = build_model(RunConfig.from_dict(config), pretrained="none")
+    except ForSceneError:
+        return None
+    return sum(p.numel() for p in model.parameters() if p.requires_grad)
 
 
 def _run_config(record) -> dict | None:

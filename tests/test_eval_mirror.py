@@ -71,10 +71,28 @@ def test_only_evaluation_batches_carry_the_mirror(tiny_dataset):
     assert "mirrored" not in dm.on_after_batch_transfer(train_batch, 0)
 
 
-def test_a_model_that_decodes_its_own_output_refuses_the_mirror():
+def test_a_regression_averages_its_velocities_with_the_mirrors_mapped_back():
     from benchmark.train.config import resolve_config
     from benchmark.train.recipe import make_recipe
 
     config = resolve_config("regression_alexnet", sets=["eval_mirror=true", "model_kwargs.fc_width=64"])
-    with pytest.raises(ConfigError, match="eval_mirror: model 'regression_alexnet' decodes its own output"):
-        make_recipe(config, torch.ones(6, NUM_CLASSES))
+    recipe = make_recipe(config, torch.ones(6, NUM_CLASSES))
+    right = torch.tensor([0.3, 0.0, 0.0]).expand(1, 6, 3)  # every step +x at 0.3 m/s, well above the stop speed
+    # the mirror image predicted moving -x: mapped back it is +x, so the average stays +x and decodes as the push alone
+    alone = recipe.decode(right)
+    assert torch.equal(recipe.decode(right, -right), alone) and (alone != STOP).all()
+    # the mirror image predicted moving +x too: mapped back -x, the average is still: every step stop
+    assert (recipe.decode(right, right) == STOP).all()
+
+
+def test_a_model_that_decodes_its_own_output_without_a_mirror_refuses_eval_mirror():
+    from benchmark.train.config import resolve_config
+    from benchmark.train.recipe import SequenceRecipe
+
+    class OwnDecoder(torch.nn.Module):  # decodes its own output, has no mirror_output
+        def decode_output(self, output):
+            return output
+
+    config = resolve_config("alexnet", sets=["eval_mirror=true"])
+    with pytest.raises(ConfigError, match="eval_mirror: model 'alexnet' decodes its own output .* has no mirror_output"):
+        SequenceRecipe(OwnDecoder(), config, torch.ones(6, NUM_CLASSES))

@@ -46,14 +46,18 @@ def test_quick_profile_is_the_cpu_default():
     assert c.model_kwargs  # a narrowed network (documented in configs/quick.yaml)
 
 
-@pytest.mark.parametrize("model", ["alexnet", "alexnet_depth", "resnet", "resnet_depth"])
-def test_quick_profile_tests_the_last_weights_of_the_papers_four(model):
-    """README "Floors and ceilings": the four train on train for a fixed number of steps and test their last
-    weights (no selection on the 864 validation pushes); the other networks keep model selection."""
+@pytest.mark.parametrize("model", ["alexnet", "alexnet_depth", "resnet", "resnet_depth", "cropforce_depth"])
+def test_quick_profile_tests_the_last_weights(model, tmp_path):
+    """docs/protocol.md: every network trains on train for a fixed number of steps and tests its last weights;
+    it validates every 400 steps only to record (no checkpoint is chosen by validation)."""
+    from pytorch_lightning.callbacks import ModelCheckpoint
+
     c = resolve_config(model)
     assert c.model_selection is False and c.train_splits == ["train"]
-    assert build_trainer(c, None, progress=False).limit_val_batches == 0
-    assert resolve_config("cropforce_depth").model_selection is True
+    trainer = build_trainer(c, tmp_path, progress=False)
+    assert trainer.limit_val_batches == 1.0 and trainer.val_check_interval == 400
+    saved = [cb.filename for cb in trainer.callbacks if isinstance(cb, ModelCheckpoint)]
+    assert saved == ["last"]  # no "best" checkpoint
 
 
 def test_quick_profile_gives_the_resnets_smaller_batches_and_the_fused_optimiser():

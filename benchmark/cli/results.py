@@ -94,6 +94,9 @@ def add_parsers(sub) -> None:
                          "naming each record whose recorded metric differs (or when none is of DATA's ID)")
     lb.add_argument("--rerun-rules", action="store_true",
                     help="with --rescore: also fit every rule row again and require the committed predictions")
+    lb.add_argument("--readme", default=None, metavar="FILE",
+                    help="also write the headline table (the first dataset's main table, short form) into FILE "
+                         "between its marker lines (README.md)")
     lb.set_defaults(func=cmd_leaderboard)
 
     sm = sub.add_parser("submit", help="score an outside method's predictions file and record it for the leaderboard",
@@ -234,6 +237,11 @@ def cmd_leaderboard(args) -> int:
     groups, written, run_id = make_leaderboard(uri, args.out, reference_path=args.reference,
                                                log=not (args.no_log or args.records), dataset_id=checksum,
                                                records=records)
+    if args.readme:
+        from benchmark.leaderboard import headline_text, update_readme
+
+        update_readme(args.readme, headline_text(groups, f"{args.records}" if args.records else _uri(args)))
+        print(f"wrote the headline table into {args.readme}")
     for g in groups:
         print(f"dataset {g.name} ({g.format_version}, {g.source}, {g.n_test} test pushes): test %, mean ± std over runs")
         if g.zoo is not None and not g.zoo.empty:

@@ -72,7 +72,7 @@ class RunConfig:
     val_every_n_epochs: int = 1  # validate (and keep the best checkpoint by val exact) every N epochs
     val_every_n_steps: int = 0  # > 0: validate every N optimiser steps instead (across epochs), also when
     #    model_selection is false (then the validations only record: benchmark.train.protocol); 0: by epochs, and
-    #    no validation at all without model_selection
+    #    no validation at all without model_selection. Off when train_splits holds val (nothing left to validate on)
     checkpoint_every_n_steps: int = 50  # write last.ckpt every N steps (what --resume continues from)
     # -- execution
     precision: str = "32-true"  # Lightning precision ("bf16-mixed", "16-mixed" on a GPU)
@@ -397,8 +397,6 @@ def check_config(config: RunConfig) -> None:
         raise ConfigError("val_every_n_epochs and checkpoint_every_n_steps must be >= 1")
     if config.val_every_n_steps < 0:
         raise ConfigError(f"val_every_n_steps must be >= 0 (0: validate by epochs), got {config.val_every_n_steps}")
-    if config.val_every_n_steps and "val" in config.train_splits:
-        raise ConfigError("train_splits holds val, so validations would score training pushes: set val_every_n_steps=0")
     if "test" in config.train_splits:
         raise ConfigError("train_splits may not hold the test split")
     if config.model_selection and "val" in config.train_splits:

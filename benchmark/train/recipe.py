@@ -369,7 +369,7 @@ def build_trainer(config: RunConfig, run_dir: Path | None, callbacks=(), progres
         "default_root_dir": str(run_dir) if run_dir else None, "use_distributed_sampler": False,
         "limit_val_batches": None if validates(config) else 0,
     }
-    if config.val_every_n_steps:  # every N optimiser steps, across epochs
+    if config.val_every_n_steps and validates(config):  # every N optimiser steps, across epochs
         kwargs.update(check_val_every_n_epoch=None, val_check_interval=config.val_every_n_steps)
     else:
         kwargs["check_val_every_n_epoch"] = config.val_every_n_epochs
@@ -400,8 +400,8 @@ class ValidationRecord(pl.Callback):
 
 def validates(config: RunConfig) -> bool:
     """Whether a run validates: to select its checkpoint (``model_selection``), or to record validation on a
-    fixed schedule (``val_every_n_steps``)."""
-    return bool(config.model_selection or config.val_every_n_steps)
+    fixed schedule (``val_every_n_steps``; not when the validation split is trained on)."""
+    return bool(config.model_selection or (config.val_every_n_steps and "val" not in config.train_splits))
 
 
 def load_checkpoint(path) -> tuple[torch.nn.Module, RunConfig]:

@@ -4,7 +4,7 @@ The force tower (AlexNet, 512-wide fc6/fc7, He init) and two linear heads learn 
 and the sequence length (0..6) from the force image of each training push of the default dataset; printed:
 validation accuracy of the first step (all pushes and moving pushes) and of the length, four times per run.
 
-    .venv/bin/python leaderboards/probes/force_tower_probe.py SIGMA_OUT_PX plain|centred STEPS [LR]
+    .venv/bin/python experiments/test_probes/force_tower_probe.py SIGMA_OUT_PX plain|centred STEPS [LR]
 
 ``SIGMA_OUT_PX``: the blob's sigma in 64 px input pixels; ``centred``: the force image fed as (f - 0.5) / 0.25.
 One CPU thread, seed 0, batch 32, AdamW (lr 3e-4 unless given), weight decay 1e-4.

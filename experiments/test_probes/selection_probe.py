@@ -8,7 +8,7 @@ the periodic checkpoint at ``max_steps``) predict the run's test split, each dec
 and otherwise the same config tests, since validation draws no random numbers and so leaves the training
 unchanged step for step.
 
-    .venv/bin/python leaderboards/probes/selection_probe.py RUN_ID [RUN_ID ...] [--tracking-uri URI] [--runs-dir runs]
+    .venv/bin/python experiments/test_probes/selection_probe.py RUN_ID [RUN_ID ...] [--tracking-uri URI] [--runs-dir runs]
 
 Prints one line per run (model, seed, selected step, the two test exact figures) and the mean change.
 """

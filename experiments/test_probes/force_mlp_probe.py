@@ -5,7 +5,7 @@ dataset and predicts the 6 steps' labels independently (per-step cross entropy, 
 the paper's greedy one (per-step argmax, cut at the first stop). Printed: validation exact accuracy and the
 first-step accuracy on moving pushes, every 1,000 of 3,000 AdamW steps (lr 3e-3, batch 64, seed 0).
 
-    .venv/bin/python leaderboards/probes/force_mlp_probe.py [PUSHES.parquet]
+    .venv/bin/python experiments/test_probes/force_mlp_probe.py [PUSHES.parquet]
 """
 
 import sys

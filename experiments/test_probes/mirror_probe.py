@@ -7,7 +7,7 @@ The first column must equal the run's logged ``test/exact`` (checked: a mismatch
 what the same weights score with the mirror average. The checkpoint stays the one the run selected on plain
 validation, so this is not a run made with ``eval_mirror`` (that also selects on mirrored validation).
 
-    .venv/bin/python leaderboards/probes/mirror_probe.py RUN_ID [RUN_ID ...] [--tracking-uri URI] [--runs-dir runs]
+    .venv/bin/python experiments/test_probes/mirror_probe.py RUN_ID [RUN_ID ...] [--tracking-uri URI] [--runs-dir runs]
 
 Prints one line per run (model, seed, force warm-up steps, the two test exact figures) and the mean change.
 """

@@ -10,7 +10,7 @@ with linear heads, 400 AdamW steps at lr 3e-4 (the frozen copy's heads at 1e-3),
 
 Printed for each: validation accuracy of the first step (all pushes and moving pushes) and of the length.
 
-    .venv/bin/python leaderboards/probes/force_warmup_probe.py [WARMUP_STEPS]
+    .venv/bin/python experiments/test_probes/force_warmup_probe.py [WARMUP_STEPS]
 """
 
 import copy
