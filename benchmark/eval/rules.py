@@ -14,7 +14,9 @@ import numpy as np
 
 from benchmark.errors import ConfigError
 
-FLOORS = ("most_frequent", "force_direction")  # rules printed and logged beside every run
+# rules printed and logged beside every run; force_lookup is the strongest (what the force alone gives): a run
+# below any of them is warned about
+FLOORS = ("most_frequent", "force_direction", "force_lookup")
 
 
 def rule_arguments(cls, seed: int, data_dir, kwargs: dict | None = None) -> dict:
