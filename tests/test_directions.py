@@ -39,9 +39,11 @@ def test_boundaries_between_directions():
         assert quantise(np.array([0.0, np.cos(e), np.sin(e)])) == expected, elev
     # upward motion (the other half-sphere, rare) goes to the nearest horizontal direction
     assert quantise(np.array([0.0, 1.0, 0.9])) == 2
-    # an exact tie goes to the lower class index: 22.5 deg is equally near 0 and 45
-    v = np.array([np.cos(np.radians(22.5)), np.sin(np.radians(22.5)), 0.0])
-    assert quantise(v) in (0, 1)
+    # a tie goes to the lower class index: 22.5 deg is as near 0 (class 0) as 45 (class 1), 67.5 deg 45 and 90,
+    # -22.5 deg 0 and 315 (class 7)
+    for deg, expected in [(22.5, 0), (67.5, 1), (112.5, 2), (-22.5, 0)]:
+        v = np.array([np.cos(np.radians(deg)), np.sin(np.radians(deg)), 0.0])
+        assert quantise(v) == expected, deg
 
 
 def test_stop_threshold():

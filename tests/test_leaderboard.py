@@ -245,13 +245,18 @@ def test_a_bad_submission_is_refused_with_one_line(board, tmp_path, capsys):
 
 
 def test_the_committed_leaderboard_is_generated_from_the_committed_records(tmp_path, monkeypatch):
-    """leaderboards/default/ is what `leaderboard --records leaderboards/results` writes today: a record added,
+    """leaderboards/default/ and the README's headline table are what `leaderboard --records leaderboards/results` writes today: a record added,
     removed or edited without regenerating the tables (or a change to how the tables are made) fails here. Whether
     the records themselves re-score against a freshly built dataset is CI's check (.ci/run)."""
     monkeypatch.chdir(REPO)  # the page names the records folder as given: leaderboards/results
-    rc, out = run_cli(["leaderboard", "--records", "leaderboards/results", "--out", str(tmp_path)])
+    readme = tmp_path / "README.md"
+    readme.write_text((REPO / "README.md").read_text())
+    rc, out = run_cli(["leaderboard", "--records", "leaderboards/results", "--out", str(tmp_path), "--readme",
+                       str(readme)])
     assert rc == 0, out
+    assert readme.read_text() == (REPO / "README.md").read_text()  # the README's table is the records' own
     committed = REPO / "leaderboards" / "default"
+    assert (tmp_path / "headline.md").read_text() == (committed / "headline.md").read_text()
     pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "leaderboard.csv"), pd.read_csv(committed / "leaderboard.csv"))
     assert (tmp_path / "leaderboard.md").read_text() == (committed / "leaderboard.md").read_text()
     assert sorted(p.name for p in (tmp_path / "plots").iterdir()) == sorted(p.name for p in (committed / "plots").iterdir())

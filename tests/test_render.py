@@ -295,5 +295,5 @@ def test_close_is_idempotent():
     r = Renderer()
     r.close()
     r.close()  # a second close does nothing
-    with pytest.raises(Exception):
+    with pytest.raises(RuntimeError, match="renderer is closed"):
         r.render(one_box_scene(), np.random.default_rng(0))

@@ -299,7 +299,9 @@ class Renderer:
 
     # ---- rendering ----
     def render(self, scene: Scene, rng: np.random.Generator) -> RenderResult:
-        """RGB, metric depth and instance mask of ``scene`` seen from its camera."""
+        """RGB, metric depth and instance mask of ``scene`` seen from its camera (RuntimeError once closed)."""
+        if self._closed:
+            raise RuntimeError("Renderer.render: this renderer is closed (its pybullet client is gone)")
         cfg = self.config
         cam = scene.camera
         H, W = cam.height, cam.width
