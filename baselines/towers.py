@@ -31,6 +31,7 @@ from pathlib import Path
 import torch
 from torch import nn
 from benchmark.errors import PretrainedWeightsError
+from benchmark.weights import he_init_  # noqa: F401  (re-exported: the zoo's from-scratch init)
 
 TOWER_ARCHS = ("alexnet", "resnet18")
 EXTRA_CHANNEL_STD = 0.01  # std of the N(0, std) init of the first conv's filters on M (and depth)
@@ -138,16 +139,6 @@ def widen_conv(conv: nn.Conv2d, in_channels: int, extra_std: float = EXTRA_CHANN
         if conv.bias is not None:
             new.bias.copy_(conv.bias)
     return new
-
-
-def he_init_(net: nn.Module) -> nn.Module:
-    """He (Kaiming) normal init, ``N(0, 2 / fan_in)``, of every conv and linear layer of ``net``; zero biases."""
-    for m in net.modules():
-        if isinstance(m, (nn.Conv2d, nn.Linear)):
-            nn.init.kaiming_normal_(m.weight, mode="fan_in", nonlinearity="relu")
-            if m.bias is not None:
-                nn.init.zeros_(m.bias)
-    return net
 
 
 def _narrow_alexnet(fc_width: int, pretrained: str | None) -> nn.Module:

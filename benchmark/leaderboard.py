@@ -98,9 +98,10 @@ class Record:
         param that differs from its profile, a rule's model_kwargs): such rows go to the variants table."""
         if self.kind == "submission":
             return False
+        label = self.label.removesuffix(f" ({LOCAL})")  # a store's run beside committed records (local_records)
         if self.kind != "network":
-            return self.label != self.model
-        return self.label != f"{self.model} · {self.tags.get('forscene.profile') or self.params.get('profile', '')}"
+            return label != self.model
+        return label != f"{self.model} · {self.tags.get('forscene.profile') or self.params.get('profile', '')}"
 
 
 def _paged(client, experiment_ids, query: str):
@@ -204,6 +205,17 @@ def collect(uri: str, experiment: str = EXPERIMENT) -> list[Record]:
             run_dir=tags.get("forscene.run_dir"), tags=dict(tags), wall_s=metrics.get("wall_s"),
             protocol=protocol_of_run(tags, r.data.params, kind), n_parameters=metrics.get("model/n_parameters")))
     return out
+
+
+LOCAL = "this store"
+
+
+def local_records(records: list[Record]) -> list[Record]:
+    """A store's runs shown beside committed records: each method a row of its own, ``label (this store)``, so
+    that a re-run sits next to the committed row it repeats (with its paired interval) instead of replacing it."""
+    from dataclasses import replace
+
+    return [replace(r, key=(*r.key, LOCAL), label=f"{r.label} ({LOCAL})") for r in records]
 
 
 def newest_per_seed(records: list[Record]) -> list[Record]:

@@ -174,16 +174,17 @@ def _default_param_count(entry: ModelEntry) -> int:
         return count_parameters(entry.factory())
 
 
-def model_info(name: str) -> dict:
-    """Description, input contract and parameter count (at default kwargs; computed once, then cached)."""
+def model_info(name: str, count: bool = True) -> dict:
+    """Description, input contract and parameter count (at default kwargs; computed once, then cached;
+    ``count=False``: None unless cached)."""
     entry = _entry(name)
-    if name not in _PARAM_COUNTS:
+    if count and name not in _PARAM_COUNTS:
         _PARAM_COUNTS[name] = _default_param_count(entry)
     return {
         "name": name,
         "description": entry.description,
         "input_contract": entry.input_contract(),
-        "num_params": _PARAM_COUNTS[name],
+        "num_params": _PARAM_COUNTS.get(name),
         "tiny_kwargs": dict(entry.tiny_kwargs),
         "module": entry.module,
         "kind": entry.kind,

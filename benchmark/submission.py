@@ -79,13 +79,13 @@ def submit(data, predictions, name: str, *, meta_path=None, seed: int = 0, track
     from benchmark.data.format import dataset_key, load_pushes, sha256_file
     from benchmark.eval.predictions import match_predictions, read_predictions, score_predictions, write_predictions
     from benchmark.tracking import Tracker, git_commit, resolve_tracking_uri
-    from benchmark.train.run import quiet_backends
+    from benchmark.console import quiet_backends
 
     check_name(name)
     meta = read_meta(meta_path) if meta_path else {}
     data, predictions = Path(data), Path(predictions)
     scores = score_predictions(data, predictions, verify=verify)  # PredictionsError / DatasetError name the problem
-    from benchmark.data.format import dataset_key, load_manifest
+    from benchmark.data.format import load_manifest
 
     manifest = load_manifest(data)
     file_sha = sha256_file(predictions)

@@ -38,9 +38,9 @@ from __future__ import annotations
 
 import hashlib
 import json
-import sys
 from dataclasses import dataclass, field
 
+from benchmark import console
 from benchmark.train.config import RunConfig, flat_params
 
 PAPER_HELD_OUT = ("chair", "table", "desk", "pillow", "sofa_chair", "sofa", "bed", "box", "garbage_bin", "shelf")
@@ -53,7 +53,7 @@ SWEEP_ID_TAG = "forscene.sweep_id"
 
 
 def log(message: str) -> None:
-    print(f"[forscene-bench sweep] {message}", file=sys.stderr, flush=True)
+    console.log(message, prefix="forscene-bench sweep")
 
 
 # ------------------------------------------------------------------------------------------- matching

@@ -256,6 +256,26 @@ class Tracker:
     def log_artifact(self, path: str | os.PathLike, artifact_path: str | None = None) -> None:
         self.client.log_artifact(self.run_id, str(path), artifact_path)
 
+    def log_dataset(self, manifest: dict, path, splits: dict[str, int]) -> None:
+        """The dataset as the run's input (MLflow's Dataset column): named by its source, its digest the dataset
+        ID (content, ``benchmark.data.format.dataset_key``), each split's push count a tag (``pushes.train``, ...;
+        MLflow keeps one input per dataset and run)."""
+        import warnings
+
+        from mlflow.data.dataset_source_registry import resolve_dataset_source
+        from mlflow.data.meta_dataset import MetaDataset
+        from mlflow.entities import DatasetInput, InputTag
+
+        from benchmark.data.format import dataset_key
+
+        with warnings.catch_warnings():  # "can be interpreted in multiple ways": a local folder, either way
+            warnings.simplefilter("ignore", UserWarning)
+            source = resolve_dataset_source(str(Path(path).resolve()))
+        dataset = MetaDataset(source,
+                              name=f"forscene-{manifest.get('source', 'dataset')}", digest=dataset_key(manifest)[:12])
+        tags = [InputTag("mlflow.data.context", "train"), *(InputTag(f"pushes.{k}", str(n)) for k, n in splits.items())]
+        self.client.log_inputs(self.run_id, datasets=[DatasetInput(dataset._to_mlflow_entity(), tags=tags)])
+
     def log_text(self, text: str, artifact_file: str) -> None:
         self.client.log_text(self.run_id, text, artifact_file)
 

@@ -15,6 +15,17 @@ TINY_SIZE = 64  # px: the smallest input AlexNet's pooling stack accepts is 63
 MIN_TRAIN_PUSHES = 32  # the overfitting test needs this many training pushes
 
 
+@pytest.fixture(scope="session", autouse=True)
+def user_cache(tmp_path_factory) -> Path:
+    """The user cache (warmed force towers, ``benchmark.train.force_warmup.default_cache_dir``) in a tmp folder:
+    tests never write to the home directory (subprocess CLI tests inherit the variable)."""
+    import os
+
+    folder = tmp_path_factory.mktemp("user-cache")
+    os.environ["FORSCENE_CACHE"] = str(folder)
+    return folder
+
+
 def few_outcomes():
     """An outcome config of 2 re-simulations: for the builds whose tests do not look at the distributions (the
     default 16 makes a val / test scene about 5 s dearer)."""

@@ -84,7 +84,7 @@ def test_build_refuses_a_folder_of_another_format_version(tmp_path, capsys):
     out.mkdir()
     (out / "manifest.json").write_text(json.dumps({"format_version": "forscene-dataset/0", "counts": {}}))
     before = (out / "manifest.json").read_bytes()
-    assert main(["data", "build", "--scenes", "1", "--out", str(out), "--quiet"]) == 2
+    assert main(["data", "build", "--scenes", "3", "--out", str(out), "--quiet"]) == 2
     err = capsys.readouterr().err
     assert str(out / "manifest.json") in err and "format_version" in err and "forscene-dataset/0" in err
     assert sorted(p.name for p in out.iterdir()) == ["manifest.json"] and (out / "manifest.json").read_bytes() == before
@@ -99,8 +99,8 @@ def test_info_and_show_on_a_missing_folder(tmp_path, capsys):
 
 def test_build_info_show_end_to_end(tmp_path, capsys):
     out = tmp_path / "ds"
-    assert main(["data", "build", "--scenes", "2", "--workers", "1", "--out", str(out), "--quiet"]) == 0
-    assert "2 scenes" in capsys.readouterr().out
+    assert main(["data", "build", "--scenes", "3", "--workers", "1", "--out", str(out), "--quiet"]) == 0
+    assert "3 scenes" in capsys.readouterr().out
     assert main(["data", "info", str(out)]) == 0
     info = capsys.readouterr().out
     assert "sequence length" in info and "pushes by category" in info and "distinct sequence patterns" in info
@@ -113,3 +113,12 @@ def test_build_info_show_end_to_end(tmp_path, capsys):
     assert picture.shape == (480, 640 * 2 + 8, 3)  # the image and the force image side by side
     assert main(["data", "show", str(out), "--sample", "no/such/push", "--out", str(tmp_path / "t.png")]) == 2
     assert "no/such/push" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("scenes", ["1", "2"])
+def test_build_refuses_fewer_scenes_than_splits(tmp_path, capsys, scenes):
+    out = tmp_path / "ds"
+    assert main(["data", "build", "--scenes", scenes, "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"--scenes {scenes}" in err[0] and "3 scenes or more" in err[0]
+    assert not out.exists()

@@ -107,3 +107,29 @@ def test_a_cached_tower_is_the_computed_one_and_a_broken_cache_is_replaced(tmp_p
         _, _, hit3 = cached_warm_up(again, tmp_path, FRAMES, (64, 64), 6.0, steps=2, seed=4, batch_size=8)
     assert not hit3
     assert all(torch.equal(v, again.state_dict()[k]) for k, v in computed.state_dict().items())
+
+
+def test_a_short_run_warms_up_at_most_half_its_steps():
+    from benchmark.train.force_warmup import effective_steps
+
+    assert effective_steps(600, 1200) == 600  # the reference runs: unchanged
+    assert effective_steps(600, 10) == 5 and effective_steps(600, 1) == 0
+    assert effective_steps(0, 1200) == 0
+
+
+def test_the_warm_up_cache_is_the_users_not_a_runs_folders(monkeypatch, tmp_path):
+    from benchmark.train.force_warmup import default_cache_dir
+
+    monkeypatch.setenv("FORSCENE_CACHE", str(tmp_path / "mine"))
+    assert default_cache_dir() == tmp_path / "mine" / "force_warmup"
+    monkeypatch.delenv("FORSCENE_CACHE")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert default_cache_dir() == tmp_path / "xdg" / "forscene-bench" / "force_warmup"
+
+
+def test_the_warm_up_reports_its_progress(tmp_path):
+    from benchmark.train.force_warmup import cached_warm_up
+
+    lines = []
+    cached_warm_up(_tower(0), tmp_path, FRAMES, (64, 64), 6.0, steps=10, seed=4, batch_size=4, report=lines.append)
+    assert len(lines) == 9 and lines[0].startswith("force warm-up: step 1/10") and "to go" in lines[-1]

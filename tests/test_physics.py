@@ -152,8 +152,7 @@ def test_static_bodies_as_rigid_bodies_change_no_trajectory():
     """Floor, walls and immovable objects as plain static rigid bodies (the default) against the same world with
     every body a multibody: the same labels and trajectories to rounding (1e-9 m; measured up to 5e-13 m), push
     after push, on the Figure 2 room and a procedural one."""
-    from benchmark.data.build import BuildConfig, scene_rng
-    from benchmark.labels.forces import sample_pushes
+    from benchmark.data.build import scene_rng
     from benchmark.scenes.procedural import generate_scene
 
     rooms = [load_scene(FIGURE2), generate_scene("proc-000003", scene_rng(0, "proc-000003").spawn(3)[0].spawn(2)[0])]

@@ -207,3 +207,40 @@ def test_split_half_selection_scores_each_half_with_the_other_halfs_choice():
     # right, push 2 wrong; odd half {1, 3}: chosen on the even half, both steps 1 of 2 -> the later step (2): wrong
     np.testing.assert_array_equal(chosen, [1, 0, 0, 0])
     np.testing.assert_array_equal(last, [1, 0, 0, 0])
+
+
+def test_the_dataset_is_the_runs_input(runs, tiny_dataset):
+    """MLflow's Dataset column: the dataset ID as the input's digest, each split's push count a tag."""
+    from mlflow.tracking import MlflowClient
+
+    from benchmark.data.format import load_manifest
+
+    run = MlflowClient(tracking_uri=runs["uri"]).get_run(runs["last_mirror"])
+    inputs = run.inputs.dataset_inputs
+    table = load_pushes(tiny_dataset)
+    assert [i.dataset.digest for i in inputs] == [load_manifest(tiny_dataset)["dataset_id"][:12]]
+    tags = {t.key: t.value for t in inputs[0].tags}
+    assert {s: int(tags[f"pushes.{s}"]) for s in ("train", "val", "test")} == \
+        {s: int((table["split"] == s).sum()) for s in ("train", "val", "test")}
+
+
+def test_a_failed_run_carries_its_error(tiny_dataset, tmp_path):
+    import pytorch_lightning as pl
+    from mlflow.tracking import MlflowClient
+
+    from benchmark.train.config import resolve_config
+    from benchmark.train.run import run_experiment
+
+    class Boom(pl.Callback):
+        def on_train_start(self, trainer, pl_module):
+            raise ValueError("boom at the first step")
+
+    uri = "sqlite:///" + str(tmp_path / "mlflow.db")
+    config = resolve_config("alexnet", "quick", {"data": str(tiny_dataset), "max_steps": 2},
+                            tiny_sets(model_selection=False))
+    with pytest.raises(ValueError, match="boom"):
+        run_experiment(config, tracking_uri=uri, runs_dir=tmp_path / "runs", progress=False, callbacks=[Boom()])
+    client = MlflowClient(tracking_uri=uri)
+    (run,) = client.search_runs([client.get_experiment_by_name("forscene-bench").experiment_id])
+    assert run.info.status == "FAILED"
+    assert run.data.tags["forscene.error"] == "ValueError: boom at the first step"

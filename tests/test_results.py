@@ -125,3 +125,21 @@ def test_a_dataset_without_records_fails(exported, tmp_path):
                   workers=1, progress=False)
     rc, out = run_cli(["leaderboard", "--records", exported["records"], "--out", tmp_path / "lb", "--rescore", other])
     assert rc == 1 and "has no committed record" in out and "does not reproduce the reference dataset" in out
+
+
+def test_a_stores_runs_sit_beside_the_committed_rows(exported, tmp_path):
+    """`leaderboard --with-records`: a user's re-run lands in the committed table as a row of its own."""
+    out = tmp_path / "lb"
+    rc, text = run_cli(["leaderboard", "--with-records", exported["records"], "--tracking-uri", exported["uri"],
+                        "--runs-dir", exported["root"] / "runs", "--out", out, "--no-log"])
+    assert rc == 0, text
+    table = pd.read_csv(out / "leaderboard.csv")
+    assert len(set(table["dataset_id"])) == 1  # one dataset, one table
+    methods = set(table["method"])
+    assert {"force_lookup", "force_lookup (this store)", "most_frequent", "most_frequent (this store)"} <= methods
+    rows = table.set_index("method")
+    # the same rule, the same seeds, the same pushes: the re-run equals the committed row
+    assert rows.loc["force_lookup (this store)", "exact_mean"] == pytest.approx(rows.loc["force_lookup", "exact_mean"])
+    rc, text = run_cli(["leaderboard", "--with-records", exported["records"], "--records", exported["records"],
+                        "--out", out])
+    assert rc == 2

@@ -54,8 +54,8 @@ def cmd_data_build(args) -> int:
 
         scenes = args.scenes if args.scenes is not None else PRESETS[args.preset or DEFAULT_PRESET]
         if scenes < 3:
-            print(f"WARNING: {scenes} scene(s) cannot fill the three splits (the first three of every block of "
-                  "10 are one train, one val and one test scene); `run` needs a test split", flush=True)
+            raise UserError(f"--scenes {scenes}: a dataset needs 3 scenes or more (the first three of every block of "
+                            "10 are one train, one val and one test scene, and every split must have one)")
         source = ProceduralSource(scenes=scenes)
     elif args.source == "sunrgbd":
         if args.root is None:
@@ -66,8 +66,14 @@ def cmd_data_build(args) -> int:
                                wall_thickness=config.physics.wall_thickness)
     else:  # argparse restricts the choices
         raise UserError(f"unknown --source {args.source!r}")
-    manifest = build_dataset(source, args.out, config, workers=args.workers, progress=not args.quiet,
-                             engine=args.engine, ray_address=args.ray_address)
+    shards = None
+    if args.engine == "ray":  # each scene a Ray task (benchmark.engines.ray_engine); the build stays engine-free
+        import functools
+
+        from benchmark.engines.ray_engine import build_shards
+
+        shards = functools.partial(build_shards, address=args.ray_address)
+    manifest = build_dataset(source, args.out, config, workers=args.workers, progress=not args.quiet, shards=shards)
     c = manifest["counts"]
     print(f"dataset {args.out}: {c['scenes']} scenes, {c['pushes']} pushes "
           f"(by split {c['pushes_by_split']}), dataset ID {manifest['dataset_id'][:12]} (file checksum "

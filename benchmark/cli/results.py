@@ -87,6 +87,9 @@ def add_parsers(sub) -> None:
     lb.add_argument("--no-log", action="store_true", help="do not record the outputs as an MLflow run")
     lb.add_argument("--records", default=None, metavar="DIR",
                     help="read the runs from committed results records (e.g. leaderboards/results) instead of MLflow")
+    lb.add_argument("--with-records", default=None, metavar="DIR",
+                    help="the store's runs beside the committed records of DIR (leaderboards/results), in the same "
+                         "tables: each of your runs a row of its own, marked '(this store)'")
     lb.add_argument("--export-records", default=None, metavar="DIR",
                     help="write a results record and its predictions per run of --data's dataset under DIR")
     lb.add_argument("--rescore", default=None, metavar="DATA",
@@ -226,6 +229,8 @@ def cmd_leaderboard(args) -> int:
                         "not --records")
     if args.rerun_rules and not args.rescore:
         raise UserError("--rerun-rules goes with --rescore DATA")
+    if args.records and args.with_records:
+        raise UserError("--records reads committed records instead of a store, --with-records beside one: give one")
     records = None
     if args.records:
         from benchmark.results import load_records
@@ -233,6 +238,11 @@ def cmd_leaderboard(args) -> int:
         records = load_records(args.records)
     else:
         _reap(args)
+    if args.with_records:
+        from benchmark.leaderboard import collect, local_records
+        from benchmark.results import load_records
+
+        records = load_records(args.with_records) + local_records(collect(_uri(args)))
     uri = f"committed records {args.records}" if args.records else _uri(args)
     groups, written, run_id = make_leaderboard(uri, args.out, reference_path=args.reference,
                                                log=not (args.no_log or args.records), dataset_id=checksum,

@@ -70,7 +70,12 @@ def add_parsers(sub) -> None:
     p.add_argument("--out", default=None, help="output drawing PNG (default: <image stem>_prediction.png)")
     p.set_defaults(func=cmd_predict)
 
-    m = sub.add_parser("models", help="list the registered models with their input contract and size")
+    m = sub.add_parser("models", help="list the registered models with their input contract and size",
+                       description="List every registered network and rule: what it reads, its input channels and "
+                                   "its parameters as the profile builds it. Example: forscene-bench models "
+                                   "--profile paper")
+    m.add_argument("--profile", default="quick",
+                   help="count the parameters of the networks this profile builds (default: quick)")
     m.set_defaults(func=cmd_models)
 
 
@@ -257,19 +262,32 @@ def cmd_predict(args) -> int:
 # ------------------------------------------------------------------------------------------------ models
 
 
+def profile_parameters(name: str, profile: str) -> int:
+    """The trainable parameters of ``name`` as ``profile`` builds it, counted on torch's meta device (no memory,
+    no initialisation: the paper's 131M-parameter AlexNet pair in milliseconds)."""
+    import torch
+
+    from benchmark.train.config import resolve_config
+    from benchmark.train.recipe import build_model
+
+    with torch.device("meta"):
+        model = build_model(resolve_config(name, profile), pretrained="none")
+    return sum(p.numel() for p in model.parameters() if p.requires_grad)
+
+
 def cmd_models(args) -> int:
     from benchmark.registry import list_models, model_info
 
     rows = []
     for name in list_models():
-        info = model_info(name)
+        info = model_info(name, count=False)
         c = info["input_contract"]
         if info["kind"] == "rule":
             rows.append((name, "rule", info["reads"], "-", "-", info["description"]))
         else:
             rows.append((name, "network", " + ".join(c["inputs"]), f"{c['image_channels']}+{c['force_image_channels']}",
-                         f"{info['num_params'] / 1e6:.1f}M", info["description"]))
-    header = ("model", "kind", "inputs", "channels (image+force)", "parameters", "description")
+                         f"{profile_parameters(name, args.profile) / 1e6:.1f}M", info["description"]))
+    header = ("model", "kind", "inputs", "channels (image+force)", f"parameters ({args.profile})", "description")
     widths = [max(len(str(r[i])) for r in [header, *rows]) for i in range(5)]
     for r in [header, *rows]:
         print("  ".join(str(x).ljust(wd) for x, wd in zip(r[:5], widths)) + "  " + r[5])

@@ -374,11 +374,13 @@ def check_output_folder(out: Path, digest: str) -> None:
 
 
 def build_dataset(source: SceneSource, out: str | os.PathLike, config: BuildConfig = BuildConfig(),
-                  workers: int = 1, progress: bool = True, engine: str = "local", ray_address: str | None = None) -> dict:
+                  workers: int = 1, progress: bool = True, shards=None) -> dict:
     """Build (or resume) a dataset; returns the manifest.
 
-    ``engine``: ``local`` (``workers`` processes here) or ``ray`` (each scene a Ray task running the same
-    ``build_shard``, on the Ray instance at ``ray_address``; ``workers`` is ignored: Ray's CPUs decide)."""
+    The scenes left to build run in ``workers`` processes here, or, with ``shards``, through that executor:
+    ``shards(source, config, out, digest, scene_ids)`` yields each built scene's metadata as it completes, every
+    scene built by :func:`build_shard` (``benchmark.engines.ray_engine.build_shards`` runs them as Ray tasks;
+    ``workers`` is then ignored)."""
     out = Path(out)
     thickness = getattr(source, "wall_thickness", config.physics.wall_thickness)
     if thickness != config.physics.wall_thickness:  # the SUN RGB-D support policy must see the simulator's walls
@@ -409,10 +411,8 @@ def build_dataset(source: SceneSource, out: str | os.PathLike, config: BuildConf
             todo.append(sid)
 
     bar = progress_bar(len(ids), len(done), "scenes", progress)
-    if engine == "ray":
-        from benchmark.engines.ray_engine import build_shards
-
-        for meta in build_shards(source, config, out, digest, todo, address=ray_address):
+    if shards is not None:
+        for meta in shards(source, config, out, digest, todo):
             done[meta["scene_id"]] = meta
             bar.update()
     elif workers <= 1 or len(todo) <= 1:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from benchmark.data.format import (EVENT_COLUMNS, LABEL_COLUMNS, OUTCOME_COLUMNS, labels_of, load_manifest,
+from benchmark.data.format import (EVENT_COLUMNS, LABEL_COLUMNS, labels_of, load_manifest,
                                    load_outcome_table, load_pushes, table_content_digest)
 from benchmark.labels.directions import CLASS_NAMES, SEQUENCE_LENGTH, STOP
 

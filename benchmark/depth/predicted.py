@@ -38,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmark.console import log
 from benchmark.errors import CheckpointError, ConfigError, DatasetError
 
 PREDICTED_FORMAT = "forscene-predicted-depth/1"
@@ -45,10 +46,7 @@ DEPTH_SOURCES = ("sensor", "predicted")
 TRAIN_HINT = "forscene-bench depth train --data DIR"
 
 
-def _log(message: str) -> None:
-    import sys
-
-    print(f"[forscene-bench] {message}", file=sys.stderr, flush=True)
+_log = log
 
 
 @dataclass(frozen=True)
@@ -58,6 +56,10 @@ class DepthRun:
     run_id: str
     dataset_checksum: str
     checkpoint: Path
+
+    def predicted_cache(self, input_cache, dataset_dir, root=None):
+        """:func:`with_predicted_depth` of this run: what the data module reads in place of the sensor depth."""
+        return with_predicted_depth(input_cache, self, dataset_dir, root)
 
 
 def _checkpoint_of(client, run) -> Path:

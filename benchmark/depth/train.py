@@ -39,6 +39,7 @@ import numpy as np
 import pytorch_lightning as pl
 import torch
 
+from benchmark.console import log, quiet_backends
 from benchmark.depth.config import DepthConfig, check_depth_config
 from benchmark.depth.loss import scale_invariant_loss
 from benchmark.depth.metrics import METRIC_KEYS, DepthMetricSums
@@ -107,7 +108,7 @@ class DepthDataModule(pl.LightningDataModule):
         self.images = {s: DepthImages(rgb, depth, r) for s, r in rows.items()}
 
     def _loader(self, split: str, train: bool):
-        from benchmark.inputs.datamodule import EpochBatches
+        from benchmark.inputs.sampler import EpochBatches
 
         c = self.config
         batches = EpochBatches(len(self.images[split]), c.batch_size if train else c.eval_batch_size, shuffle=train,
@@ -320,7 +321,6 @@ def train_depth(config: DepthConfig, *, tracking_uri: str | None = None, runs_di
     from benchmark.inputs.cache import InputCache
     from benchmark.signals import Interrupted
     from benchmark.tracking import Tracker, check_tracking_uri, resolve_tracking_uri
-    from benchmark.train.run import log, quiet_backends
 
     quiet_backends()
     check_depth_config(config)

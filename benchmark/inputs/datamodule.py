@@ -18,7 +18,6 @@ counts with repeats that the metrics drop by row), so the data module shards its
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
@@ -43,6 +42,7 @@ from benchmark.inputs.batch import (  # noqa: F401  (re-exported: the names a mo
     raw_batch,
 )
 from benchmark.inputs.cache import InputCache
+from benchmark.inputs.sampler import EpochBatches  # noqa: F401  (re-exported: the loaders' batch sampler)
 from benchmark.inputs.config import InputConfig, as_size, seen_pushes  # noqa: F401  (re-exported)
 from benchmark.labels.directions import NUM_CLASSES, SEQUENCE_LENGTH
 from benchmark.scenes.categories import PUSHED_CATEGORIES
@@ -106,64 +106,6 @@ def _keep_batch(batch):  # PushSplit.__getitems__ already returns the collated b
 
 
 # ------------------------------------------------------------------------------------- batches of a split
-
-
-class EpochBatches(torch.utils.data.Sampler):
-    """The batches of one split, epoch by epoch: a batch sampler with a resumable position.
-
-    Training (``shuffle=True``): epoch e's order is ``default_rng([seed, e]).permutation(n)``, cut into
-    ``batch_size`` batches (the last, partial one dropped when there is more than one batch); with ``mirror``
-    each row also gets a coin flip from the same generator, and batches are (row, mirror) pairs. Evaluation
-    (``shuffle=False``): the rows in order, the last batch partial. With ``world_size`` > 1 process ``rank``
-    takes training batches ``rank, rank + world_size, ...`` (each process the same count) and evaluation rows
-    ``rank, rank + world_size, ...`` padded with the shard's last row to ``ceil(n / world_size)``.
-
-    Lightning calls :meth:`set_epoch` at each epoch start; :meth:`resume` makes the next pass over ``epoch``
-    skip its first ``done`` batches.
-    """
-
-    def __init__(self, n: int, batch_size: int, *, shuffle: bool, seed: int = 0, mirror: bool = False,
-                 rank: int = 0, world_size: int = 1):
-        self.n, self.batch_size, self.shuffle, self.seed, self.mirror = n, batch_size, shuffle, seed, mirror
-        self.rank, self.world_size = rank, world_size
-        self.epoch = 0
-        self._skip: tuple[int, int] | None = None  # (epoch, batches to skip) after a resume
-
-    def set_epoch(self, epoch: int) -> None:
-        self.epoch = int(epoch)
-
-    def resume(self, epoch: int, done: int) -> None:
-        self.epoch = int(epoch)
-        self._skip = (int(epoch), int(done))
-
-    def _plan(self) -> list[np.ndarray]:
-        """This process's batches of the current epoch: (B,) rows, or (B, 2) (row, mirror) pairs."""
-        if not self.shuffle:
-            rows = np.arange(self.n)[self.rank::self.world_size]
-            per = math.ceil(self.n / self.world_size)
-            if len(rows) < per:
-                rows = np.concatenate([rows, np.full(per - len(rows), rows[-1] if len(rows) else 0)])
-            return [rows[i:i + self.batch_size] for i in range(0, len(rows), self.batch_size)]
-        rng = np.random.default_rng([self.seed, self.epoch])
-        order = rng.permutation(self.n)  # (n,)
-        items = np.stack([order, rng.random(self.n) < 0.5], axis=1).astype(np.int64) if self.mirror else order
-        count = self.n // self.batch_size if self.n > self.batch_size else 1  # the last partial batch dropped
-        batches = [items[i * self.batch_size:(i + 1) * self.batch_size] for i in range(count)]
-        return batches[self.rank::self.world_size][: max(1, count // self.world_size)]
-
-    def __len__(self) -> int:
-        return len(self._plan())
-
-    def __iter__(self):
-        skip = 0
-        if self._skip is not None and self._skip[0] == self.epoch:
-            skip = self._skip[1]
-        self._skip = None
-        for batch in self._plan()[skip:]:
-            yield batch.tolist() if batch.ndim == 1 else batch
-
-
-# ------------------------------------------------------------------------------------- class weights
 
 
 def class_weights(labels: np.ndarray, power: float = 1.0) -> np.ndarray:
@@ -244,8 +186,8 @@ class ForSceneDataModule(pl.LightningDataModule):
             self.splits[split] = PushSplit(part, self.cache, self.config.depth)
 
     def _predicted_depth_cache(self):
-        """The opened input cache with a depth run's predicted depth (uint16 mm, the same size) as its ``depth``."""
-        from benchmark.depth.predicted import with_predicted_depth
+        """The opened input cache with a depth run's predicted depth (uint16 mm, the same size) as its ``depth``:
+        the depth run handed down by whoever started the run (``benchmark.depth.predicted.DepthRun``) makes it."""
         from benchmark.errors import ConfigError
 
         run = self.depth_run
@@ -255,7 +197,7 @@ class ForSceneDataModule(pl.LightningDataModule):
         if run.dataset_checksum != self.manifest["checksum"]:
             raise ConfigError(f"depth_model {run.run_id} was trained on another dataset (checksum "
                               f"{run.dataset_checksum[:12]}, {self.data_dir} is {self.manifest['checksum'][:12]})")
-        return with_predicted_depth(self.cache, run, self.data_dir, self.cache_root)
+        return run.predicted_cache(self.cache, self.data_dir, self.cache_root)
 
     @property
     def checksum(self) -> str:

@@ -6,9 +6,9 @@
 Who does what. Rank zero is the process that called :func:`benchmark.train.run.run_experiment` (the
 ``forscene-bench run`` command, a sweep, a Ray task, a test): it checks the config, resolves and verifies the
 dataset, opens the MLflow run and its folder, as with one device. When its Trainer starts fitting,
-:class:`WorkerLauncher` starts N - 1 workers, ``python -m benchmark.train.ddp``, with the run in the
+:class:`WorkerLauncher` starts N - 1 workers, ``python -m benchmark.train.ddp_worker``, with the run in the
 environment variable ``FORSCENE_DDP_WORKER`` (config, run id and folder, dataset, the checkpoint to resume from)
-beside Lightning's rendezvous variables. A worker calls the same ``run._train_and_test`` with a tracker that
+beside Lightning's rendezvous variables. A worker (``benchmark.train.ddp_worker``) calls the same ``run.train_and_test`` with a tracker that
 records nothing, so every process makes the same collective calls in the same order, and returns after the
 test predictions are gathered: only rank zero evaluates and writes the MLflow run, the predictions, the
 metrics and the figures. (Lightning's own launcher re-runs ``sys.argv`` in every process: each copy would
@@ -100,7 +100,7 @@ class ForSceneDDP(DDPStrategy):
 
 
 class WorkerLauncher(_SubprocessScriptLauncher):
-    """Starts the worker processes (``python -m benchmark.train.ddp``, stdout discarded: rank zero prints the
+    """Starts the worker processes (``python -m benchmark.train.ddp_worker``, stdout discarded: rank zero prints the
     result) when rank zero first fits, watches them, and afterwards gives rank zero its environment back (the
     rendezvous variables and its torch thread count), so a later run in the same process starts afresh."""
 
@@ -131,7 +131,7 @@ class WorkerLauncher(_SubprocessScriptLauncher):
                           LOCAL_RANK="0", WORLD_SIZE=str(self.num_processes * self.num_nodes))
         for local_rank in range(1, self.num_processes):
             worker_env = {**os.environ, "LOCAL_RANK": str(local_rank), WORKER_ENV: self.worker_spec}
-            self.procs.append(subprocess.Popen([sys.executable, "-m", "benchmark.train.ddp"], env=worker_env,
+            self.procs.append(subprocess.Popen([sys.executable, "-m", "benchmark.train.ddp_worker"], env=worker_env,
                                                stdout=subprocess.DEVNULL))
         if self.procs:
             atexit.register(self._kill_workers)
@@ -319,30 +319,3 @@ class NullTracker:
         if name in ("log_params", "set_tags", "log_metrics", "log_artifact", "log_text"):
             return lambda *args, **kwargs: None
         raise AttributeError(name)
-
-
-def worker_main() -> int:
-    """A worker process: join the run in ``FORSCENE_DDP_WORKER`` and train, validate and predict with rank zero."""
-    from benchmark import signals
-    from benchmark.data.format import load_manifest
-    from benchmark.train import run
-    from benchmark.train.config import RunConfig
-
-    for s in signals.SIGNALS:
-        signal.signal(s, signal.SIG_IGN)  # rank zero decides (RankZeroSignals)
-    spec = json.loads(os.environ[WORKER_ENV])
-    run.quiet_backends()
-    run.log = lambda message: None  # rank zero speaks for the run; errors still reach stderr as tracebacks
-    config = RunConfig.from_dict(spec["config"], WORKER_ENV)
-    data = Path(spec["data"])
-    try:
-        run._train_and_test(config, NullTracker(spec["tracking_uri"]), spec["run_id"], Path(spec["run_dir"]), data,
-                            load_manifest(data), Path(spec["resume"]) if spec.get("resume") else None, False, [],
-                            spec.get("trainer_overrides") or {}, time.perf_counter())
-    except signals.Interrupted:
-        return 0  # rank zero stopped the run (and marks it KILLED)
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(worker_main())

@@ -70,19 +70,20 @@ def warmup_batch(n: int, frames: torch.Tensor, size: tuple[int, int], sigma_min_
 
 
 def warm_up_force_tower(tower: nn.Module, frames, size: tuple[int, int], sigma_min_px: float, steps: int,
-                        seed: int, batch_size: int = 64, lr: float = 1e-3) -> dict[str, float]:
+                        seed: int, batch_size: int = 64, lr: float = 1e-3, report=None) -> dict[str, float]:
     """Re-initialise ``tower`` (force image (B, 3, H, W) -> (B, D); He init, as a from-scratch AlexNet tower) and
     train it ``steps`` steps on synthetic force images (module docstring). Everything it draws comes from
     ``seed`` and torch's global generator is restored afterwards, so the warmed tower depends on the seed and
     the settings only, not on the model around it or on what the run drew before. Returns what it reached on 512 fresh pushes: ``force_warmup_mse``, the median and 90th
-    percentile azimuth error in degrees, and the seconds it took."""
+    percentile azimuth error in degrees, and the seconds it took. ``report(line)``: called every tenth of the
+    steps with the step and an estimate of the time left."""
     with torch.random.fork_rng(devices=[]):  # the run's global generator is left as it was
         torch.manual_seed(int(seed))  # the tower's fresh init, the head's and the dropout masks
-        return _warm_up(tower, frames, size, sigma_min_px, steps, seed, batch_size, lr)
+        return _warm_up(tower, frames, size, sigma_min_px, steps, seed, batch_size, lr, report)
 
 
-def _warm_up(tower, frames, size, sigma_min_px, steps, seed, batch_size, lr) -> dict[str, float]:
-    from baselines.towers import he_init_
+def _warm_up(tower, frames, size, sigma_min_px, steps, seed, batch_size, lr, report=None) -> dict[str, float]:
+    from benchmark.weights import he_init_
 
     t0 = time.perf_counter()
     frames = torch.as_tensor(frames, dtype=torch.int64).reshape(-1, 2)
@@ -93,7 +94,12 @@ def _warm_up(tower, frames, size, sigma_min_px, steps, seed, batch_size, lr) -> 
     opt = torch.optim.AdamW([*tower.parameters(), *head.parameters()], lr=lr, weight_decay=1e-4)
     was_training = tower.training
     tower.train()
-    for _ in range(steps):
+    every = max(1, steps // 10)
+    for step in range(steps):
+        if report is not None and step and step % every == 0:
+            elapsed = time.perf_counter() - t0
+            report(f"force warm-up: step {step}/{steps}, {elapsed:.0f} s, about {elapsed * (steps - step) / step:.0f} s "
+                   "to go")
         images, targets = warmup_batch(batch_size, frames, size, sigma_min_px, generator)
         loss = nn.functional.mse_loss(head(tower(images.to(device))), targets.to(device))
         opt.zero_grad(set_to_none=True)
@@ -112,6 +118,23 @@ def _warm_up(tower, frames, size, sigma_min_px, steps, seed, batch_size, lr) -> 
             "force_warmup_seconds": time.perf_counter() - t0}
 
 
+def effective_steps(warmup_steps: int, max_steps: int) -> int:
+    """The warm-up steps a run takes: ``force_warmup_steps``, but never more than half the run's own
+    ``max_steps`` (a 10-step try warms up 5 steps, not 600; the reference runs' 600 of 1,200 are unchanged)."""
+    return min(int(warmup_steps), int(max_steps) // 2)
+
+
+def default_cache_dir() -> Path:
+    """Where warmed towers are kept for every runs folder: ``$FORSCENE_CACHE/force_warmup``, else
+    ``$XDG_CACHE_HOME/forscene-bench/force_warmup``, else ``~/.cache/forscene-bench/force_warmup``."""
+    import os
+
+    root = os.environ.get("FORSCENE_CACHE")
+    if not root:
+        root = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "forscene-bench"
+    return Path(root) / "force_warmup"
+
+
 def cache_key(tower: nn.Module, frames, size, sigma_min_px: float, steps: int, seed: int,
               batch_size: int = 64, lr: float = 1e-3) -> str:
     """16 hex digits naming a warmed tower: the warm-up's settings, the tower's parameter shapes, torch's version."""
@@ -123,7 +146,7 @@ def cache_key(tower: nn.Module, frames, size, sigma_min_px: float, steps: int, s
 
 
 def cached_warm_up(tower: nn.Module, cache_dir, frames, size, sigma_min_px: float, steps: int, seed: int,
-                   **kwargs) -> tuple[dict[str, float], str, bool]:
+                   report=None, **kwargs) -> tuple[dict[str, float], str, bool]:
     """:func:`warm_up_force_tower`, or its result loaded from ``cache_dir``: (stats, key, whether it was cached).
     The file is written under a temporary name, then renamed (a killed run leaves no half-written tower)."""
     from benchmark.files.atomic import atomic_path
@@ -139,7 +162,7 @@ def cached_warm_up(tower: nn.Module, cache_dir, frames, size, sigma_min_px: floa
             import warnings
 
             warnings.warn(f"force warm-up cache {path} unreadable ({err}); warming up again", stacklevel=2)
-    stats = warm_up_force_tower(tower, frames, size, sigma_min_px, steps, seed, **kwargs)
+    stats = warm_up_force_tower(tower, frames, size, sigma_min_px, steps, seed, report=report, **kwargs)
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path) as tmp:
         torch.save({"state_dict": {k: v.detach().cpu() for k, v in tower.state_dict().items()}, "stats": stats}, tmp)

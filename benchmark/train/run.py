@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmark.console import log, quiet_backends
 from benchmark.data.format import dataset_key, load_manifest
 from benchmark.errors import CheckpointError, ConfigError
 from benchmark.files.atomic import write_json, write_text
@@ -64,28 +65,6 @@ class RunResult:
     def below_floor(self) -> list[str]:
         """The floor rules whose test exact accuracy is higher than the model's."""
         return [k for k, m in self.floors.items() if k != self.config.model and m["exact"] > self.metrics["exact"]]
-
-
-def log(message: str) -> None:
-    import sys
-
-    print(f"[forscene-bench] {message}", file=sys.stderr, flush=True)
-
-
-def quiet_backends() -> None:
-    """Lightning's and MLflow's info chatter (GPU/TPU banners, tips, table creation) off; warnings stay."""
-    import logging
-    import warnings
-
-    import mlflow  # noqa: F401  (it sets its loggers' levels when imported: import it first, then override)
-
-    for name in ("pytorch_lightning", "lightning_fabric", "mlflow", "alembic"):
-        logging.getLogger(name).setLevel(logging.WARNING)
-    warnings.filterwarnings("ignore", message=".*LeafSpec.*")  # a deprecation inside Lightning itself
-    warnings.filterwarnings("ignore", message=".*does not have many workers.*")  # num_workers=0 is our choice
-    warnings.filterwarnings("ignore", message=".*Checkpoint directory .* exists and is not empty.*")  # --resume
-    warnings.filterwarnings("ignore", message=".*custom batch sampler `EpochBatches`.*")  # it returns every row
-    warnings.filterwarnings("ignore", message=".*your dataloader is not resumable.*")  # the data module resumes it
 
 
 def ensure_dataset(config: RunConfig, progress: bool = True) -> Path:
@@ -258,18 +237,33 @@ def run_experiment(config: RunConfig, *, tracking_uri: str | None = None, runs_d
             result = _fit_and_test(config, tracker, run_id, run_dir, data, manifest, t0)
         else:
             stop = stop_on_signal(run_dir / "checkpoints" / "last.ckpt")  # a signal: save last.ckpt, stop, KILLED
-            result = _train_and_test(config, tracker, run_id, run_dir, data, manifest, resume_ckpt, progress,
+            result = train_and_test(config, tracker, run_id, run_dir, data, manifest, resume_ckpt, progress,
                                      [MlflowCallback(tracker), stop, *callbacks], trainer_overrides or {}, t0)
         status = "FINISHED"
         return result
     except (KeyboardInterrupt, Interrupted):  # Ctrl-C, SIGTERM (benchmark.signals)
         status = "KILLED"
         raise
+    except BaseException as e:  # the run ends FAILED with its reason on it (the MLflow UI shows the tag)
+        _record_failure(tracker, e)
+        raise
     finally:
         try:
             tracker.end(status)
         finally:
             lock.release()  # after the status: a run seen unlocked has ended or died (benchmark.liveness)
+
+
+ERROR_TAG = "forscene.error"
+
+
+def _record_failure(tracker, error: BaseException) -> None:
+    """Tag the failing run with its error, ``forscene.error`` = "Type: message" (cut at 4,000 characters)."""
+    text = f"{type(error).__name__}: {str(error).strip()}"[:4000]
+    try:
+        tracker.set_tags({ERROR_TAG: text})
+    except Exception:  # noqa: BLE001  (the store itself failing: the error still reaches the user)
+        pass
 
 
 def _depth_run(config: RunConfig, tracker, manifest: dict):
@@ -302,6 +296,7 @@ def _start_outputs(config, tracker, run_dir, data, manifest, resume_ckpt, counts
     if resume_ckpt is None:
         tracker.log_params({**flat_params(config), **{k: str(v) for k, v in counts.items()}})
         tracker.set_tags(_provenance_tags(config, manifest, data, run_dir))
+        tracker.log_dataset(manifest, data, {s: counts[f"n_{s}"] for s in ("train", "val", "test") if f"n_{s}" in counts})
         tracker.log_artifact(run_dir / "config.yaml")
 
 
@@ -379,8 +374,10 @@ def _fit_and_test(config, tracker, run_id, run_dir, data, manifest, t0) -> RunRe
     return _finish(config, tracker, run_id, run_dir, data, train, test, preds, 0, t0, extra, alternatives)
 
 
-def _train_and_test(config, tracker, run_id, run_dir, data, manifest, resume_ckpt, progress, callbacks,
-                    trainer_overrides, t0) -> RunResult:
+def train_and_test(config, tracker, run_id, run_dir, data, manifest, resume_ckpt, progress, callbacks,
+                   trainer_overrides, t0) -> RunResult:
+    """Train a network on an opened run and test it (rank zero: evaluate and log; a DDP worker,
+    ``benchmark.train.ddp_worker``, with a tracker that records nothing: returns None after the predictions)."""
     from benchmark.inputs.datamodule import ForSceneDataModule
     from benchmark.train import ddp
     from benchmark.train.recipe import (
@@ -402,7 +399,7 @@ def _train_and_test(config, tracker, run_id, run_dir, data, manifest, resume_ckp
     weights = dm.class_weights(config.class_weight_power)
     recipe = make_recipe(config, weights, pretrained="none" if resume_ckpt is not None else None)
     if config.force_warmup_steps and resume_ckpt is None:  # a resumed run's weights come from its checkpoint
-        _warm_up_force_tower(recipe.model, config, dm.splits["train"].src_hw, tracker, run_dir.parent / "force_warmup")
+        _warm_up_force_tower(recipe.model, config, dm.splits["train"].src_hw, tracker)
     worker = {"run_id": run_id, "run_dir": str(run_dir), "data": str(data), "tracking_uri": tracker.uri,  # devices > 1
               "resume": str(resume_ckpt) if resume_ckpt else None, "trainer_overrides": trainer_overrides}
     trainer = build_trainer(config, run_dir, callbacks=callbacks, progress=progress, ddp_worker=worker,
@@ -430,11 +427,12 @@ def _train_and_test(config, tracker, run_id, run_dir, data, manifest, resume_ckp
                    [(best, "checkpoints")])
 
 
-def _warm_up_force_tower(model, config: RunConfig, src_hw, tracker, cache_dir: Path) -> None:
+def _warm_up_force_tower(model, config: RunConfig, src_hw, tracker, cache_dir: Path | None = None) -> None:
     """``force_warmup_steps`` > 0: the force tower learns to read synthetic force images first
-    (:mod:`benchmark.train.force_warmup`), or its cached result from ``cache_dir`` (``<runs>/force_warmup``);
-    what it reached is logged as metrics of the run, its cache key as the tag ``forscene.force_warmup``."""
-    from benchmark.train.force_warmup import cached_warm_up
+    (:mod:`benchmark.train.force_warmup`; at most half of ``max_steps``), or its cached result from ``cache_dir``
+    (default: the user cache, ``force_warmup.default_cache_dir``, shared by every runs folder); what it reached is
+    logged as metrics of the run, its steps as ``warmup/steps``, its cache key as the tag ``forscene.force_warmup``."""
+    from benchmark.train.force_warmup import cached_warm_up, default_cache_dir, effective_steps
 
     tower = getattr(model, "force_tower", None)
     if tower is None:
@@ -445,9 +443,13 @@ def _warm_up_force_tower(model, config: RunConfig, src_hw, tracker, cache_dir: P
         raise ConfigError(f"force_warmup_steps={config.force_warmup_steps} starts the force tower from scratch, but "
                           f"it is initialised from {resolved()!r}: set force_warmup_steps=0 (pretrained towers) "
                           "or the force tower's init to none (model_kwargs.force_pretrained=none)")
+    steps = effective_steps(config.force_warmup_steps, config.max_steps)
+    cache_dir = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+    log(f"force tower: warming up {steps} steps on synthetic force images (or loading them from {cache_dir})")
     stats, key, cached = cached_warm_up(tower, cache_dir, np.unique(np.asarray(src_hw), axis=0), config.size,
-                                        config.force_sigma_min_px, config.force_warmup_steps, config.seed)
-    log(f"force tower warmed up: {config.force_warmup_steps} steps on synthetic force images "
+                                        config.force_sigma_min_px, steps, config.seed, report=log)
+    stats = {**stats, "steps": steps}
+    log(f"force tower warmed up: {steps} steps on synthetic force images "
         + (f"(cached {cache_dir / key}.pt, computed" if cached else "(computed")
         + f" in {stats['force_warmup_seconds']:.0f} s), azimuth error median "
         f"{stats['force_warmup_azimuth_error_median_deg']:.1f} deg (p90 {stats['force_warmup_azimuth_error_p90_deg']:.1f})")
