@@ -19,6 +19,24 @@ from benchmark.errors import ForSceneError
 EXIT_USAGE = 2
 
 
+class DefaultsFormatter(argparse.HelpFormatter):
+    """Every option's default in its help line, unless the line already says it (or there is none to say)."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if "default" in text or action.default in (None, False, argparse.SUPPRESS) or not action.option_strings:
+            return text
+        return f"{text} (default: %(default)s)"
+
+
+def _every_parser(parser: argparse.ArgumentParser):
+    yield parser
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for child in action.choices.values():
+                yield from _every_parser(child)
+
+
 def build_parser() -> argparse.ArgumentParser:
     from benchmark import __version__
 
@@ -33,6 +51,37 @@ def build_parser() -> argparse.ArgumentParser:
     cli_train.add_parsers(sub)
     cli_results.add_parsers(sub)
     cli_depth.add_parsers(sub)
+    for p in _every_parser(parser):
+        p.formatter_class = DefaultsFormatter
+        for action in p._actions:  # a sub-command without its own description takes its one-line help
+            if isinstance(action, argparse._SubParsersAction):
+                for choice in action._choices_actions:
+                    child = action.choices[choice.dest]
+                    child.description = child.description or (choice.help[:1].upper() + choice.help[1:] + ".")
+    for command, example in EXAMPLES.items():
+        child = _find(parser, command.split())
+        child.epilog = f"example: forscene-bench {command} {example}"
+    return parser
+
+
+EXAMPLES = {  # one line per sub-command a newcomer starts with
+    "data build": "--preset tiny --out data/tiny",
+    "data info": "data/tiny",
+    "data show": "data/tiny --sample 0 --out push.png",
+    "run": "--model force_lookup --data data/tiny",
+    "models": "--profile quick",
+    "simulate": "--scene data/tiny/scenes/proc-000000/scene.json --object 3 --point 2.392,4.655,0.437 --force=-0.097,-0.077,0",
+    "evaluate": "--data data/tiny --predictions runs/<id>/predictions/test_predictions.parquet",
+    "leaderboard": "--with-records leaderboards/results --out runs/leaderboard",
+    "sweep": "--models alexnet,force_lookup --seeds 0,1,2 --data data/tiny",
+    "submit": "--data data/tiny --predictions preds.parquet --name my_method --meta meta.yaml",
+}
+
+
+def _find(parser: argparse.ArgumentParser, words: list[str]) -> argparse.ArgumentParser:
+    for word in words:
+        sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+        parser = sub.choices[word]
     return parser
 
 

@@ -170,7 +170,8 @@ def add_parsers(sub) -> None:
     data = sub.add_parser("data", help="build and inspect datasets")
     dsub = data.add_subparsers(dest="data_command", required=True)
     b = dsub.add_parser("build", help="build (or resume) a dataset")
-    b.add_argument("--source", choices=["procedural", "sunrgbd"], default="procedural")
+    b.add_argument("--source", choices=["procedural", "sunrgbd"], default="procedural",
+                   help="procedural rooms (built in, the default) or SUN RGB-D layouts (needs --root)")
     b.add_argument("--preset", choices=("standard", "small", "tiny"), default=None,
                    help="procedural: standard (960 scenes, the reference dataset, the default), small (100), tiny (10: "
                         "every split, seconds)")
@@ -192,7 +193,7 @@ def add_parsers(sub) -> None:
     b.add_argument("--quiet", action="store_true", help="no progress bar")
     b.set_defaults(func=cmd_data_build)
     i = dsub.add_parser("info", help="counts and histograms of a dataset")
-    i.add_argument("dir")
+    i.add_argument("dir", help="the dataset folder (e.g. data/forscene-procedural)")
     i.add_argument("--no-verify", action="store_true",
                    help="skip recomputing the dataset checksum from the files (faster; edits go unnoticed)")
     i.add_argument("--full-verify", action="store_true",
@@ -200,7 +201,7 @@ def add_parsers(sub) -> None:
                         "last check are trusted)")
     i.set_defaults(func=cmd_data_info)
     s = dsub.add_parser("show", help="draw one push: image, box, force arrow, true motion, force image")
-    s.add_argument("dir")
+    s.add_argument("dir", help="the dataset folder (e.g. data/forscene-procedural)")
     s.add_argument("--sample", required=True, help="a push_id or a row number")
     s.add_argument("--out", required=True, help="output PNG")
     s.set_defaults(func=cmd_data_show)

@@ -1,0 +1,36 @@
+"""A CLI that explains itself: every sub-command has a description, every option a help line that gives its
+default, and every example printed under a command's help parses as that command."""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+
+import pytest
+
+from benchmark.cli.app import EXAMPLES, _every_parser, build_parser
+
+
+def test_every_command_and_option_explains_itself():
+    for p in _every_parser(build_parser()):
+        assert p.description, p.prog
+        for a in p._actions:
+            if isinstance(a, (argparse._SubParsersAction, argparse._HelpAction)):
+                continue
+            assert a.help, f"{p.prog} {a.option_strings or a.dest}: no help"
+        line = p.formatter_class(p.prog)._get_help_string
+        for a in p._actions:  # an option with a default says it in its own line
+            if a.option_strings and a.default not in (None, False, argparse.SUPPRESS) and a.help:
+                assert "default" in line(a), f"{p.prog} {a.option_strings[0]}"
+
+
+def test_run_help_shows_the_default_model():
+    run = next(p for p in _every_parser(build_parser()) if p.prog == "forscene-bench run")
+    assert "(default: resnet_depth)" in " ".join(run.format_help().split())
+
+
+@pytest.mark.parametrize("command", sorted(EXAMPLES))
+def test_every_example_parses(command):
+    parser = build_parser()
+    args = parser.parse_args([*command.split(), *shlex.split(EXAMPLES[command].replace("<id>", "abc"))])
+    assert callable(args.func)
