@@ -109,8 +109,12 @@ def test_build_info_show_end_to_end(tmp_path, capsys):
 
     push_id = pd.read_parquet(out / "pushes.parquet")["push_id"].iloc[0]
     assert main(["data", "show", str(out), "--sample", push_id, "--out", str(tmp_path / "s.png")]) == 0
-    picture = cv2.imread(str(tmp_path / "s.png"))
-    assert picture.shape == (480, 640 * 2 + 8, 3)  # the image and the force image side by side
+    picture = cv2.imread(str(tmp_path / "s.png"))[:, :, ::-1]  # RGB
+    assert picture.shape == (480 + 58, 640 + 480, 3)  # the image and the zoomed object side by side, a caption
+    caption = picture[480:]
+    assert (caption > 200).all(axis=2).mean() > 0.9  # a white strip with text: nothing of the drawing runs into it
+    r, g, b = (picture[:480, :640, i].astype(int) for i in range(3))
+    assert ((r > 200) & (g < 60) & (b > 170)).sum() > 20  # the force arrow in magenta
     assert main(["data", "show", str(out), "--sample", "no/such/push", "--out", str(tmp_path / "t.png")]) == 2
     assert "no/such/push" in capsys.readouterr().err
 
