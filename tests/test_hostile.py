@@ -475,6 +475,38 @@ def test_resume_from_a_damaged_checkpoint_is_one_line(dataset_copy, tmp_path, in
     assert Tracker(uri).get_run(run_id).info.status == "KILLED"  # not reopened
 
 
+class _Payload:
+    """Unpickling this writes a marker file: proof that a checkpoint's code ran."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (open, (self.marker, "w"))
+
+
+@pytest.mark.parametrize("kind", ["crafted", "plain"])
+def test_resume_never_unpickles_a_checkpoint(dataset_copy, tmp_path, in_process, monkeypatch, kind):
+    """A last.ckpt that carries code is refused before any of it runs, even where the environment asks torch to
+    unpickle (TORCH_FORCE_NO_WEIGHTS_ONLY_LOAD=1); one saved by plain torch.save({}) is named, not a KeyError."""
+    import io
+
+    import torch
+
+    marker = tmp_path / "payload-ran"
+    buffer = io.BytesIO()
+    torch.save({"state_dict": {}, "evil": _Payload(marker)} if kind == "crafted" else {}, buffer)
+    uri, run_id, ckpt = _killed_run(tmp_path, buffer.getvalue())
+    monkeypatch.setenv("TORCH_FORCE_NO_WEIGHTS_ONLY_LOAD", "1")
+    proc = in_process("run", "--data", dataset_copy, "--tracking-uri", uri, "--runs-dir", tmp_path / "runs",
+                      "--resume", run_id, "--no-progress")
+    refused(proc, str(ckpt), "weights-only checkpoint" if kind == "crafted" else "not a checkpoint of")
+    assert not marker.exists()
+    from benchmark.tracking import Tracker
+
+    assert Tracker(uri).get_run(run_id).info.status == "KILLED"  # not reopened, not turned FAILED
+
+
 # ---- signals ---------------------------------------------------------------------------------------------
 def _start(args, cwd) -> tuple[subprocess.Popen, list[str]]:
     """``forscene-bench ARGS`` started in the background; its stderr lines collect in the returned list."""

@@ -106,6 +106,19 @@ def _check_checkpoint_archive(path: Path) -> None:
     if bad is not None:
         raise CheckpointError(f"--resume: {path} is truncated or corrupt ({bad}); delete it and start the run again "
                               "without --resume")
+    import torch
+
+    try:  # weights-only: tensors and plain data; a file that carries code is refused before any of it runs
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001
+        first = (str(e).strip().splitlines() or [type(e).__name__])[0]
+        raise CheckpointError(f"--resume: {path} is not a weights-only checkpoint ({first[:200]}); delete it and "
+                              "start the run again without --resume") from None
+    missing = [k for k in ("pytorch-lightning_version", "state_dict", "loops", "hyper_parameters")
+               if not isinstance(ckpt, dict) or k not in ckpt]
+    if missing:
+        raise CheckpointError(f"--resume: {path} is not a checkpoint of `forscene-bench run` (no {', '.join(missing)});"
+                              " delete it and start the run again without --resume")
 
 
 def _resume_candidates(tracker, config: RunConfig, key: dict, runs_dir: Path) -> list:
@@ -409,7 +422,8 @@ def train_and_test(config, tracker, run_id, run_dir, data, manifest, resume_ckpt
     log(f"training {config.model} ({n_parameters:,} parameters) for "
         f"{config.max_steps} steps on {len(dm.splits['train'])} pushes at {config.size[0]}x{config.size[1]}"
         + (f", resuming from {resume_ckpt}" if resume_ckpt else ""))
-    trainer.fit(recipe, datamodule=dm, ckpt_path=str(resume_ckpt) if resume_ckpt else None)
+    trainer.fit(recipe, datamodule=dm, ckpt_path=str(resume_ckpt) if resume_ckpt else None,
+                weights_only=True if resume_ckpt else None)  # a resumed checkpoint is read weights-only, whatever the env
     global_step = int(trainer.global_step)
 
     ckpt_dir = run_dir / "checkpoints"
