@@ -647,3 +647,22 @@ def test_a_new_store_first_used_by_several_processes(tmp_path, processes):
     tracker = Tracker(uri)
     runs = tracker.client.search_runs([tracker.experiment_id])
     assert len(runs) == processes and {r.info.status for r in runs} == {"FINISHED"}
+
+
+@pytest.mark.parametrize("args, names", [
+    (["--model", "force_lookup", "--seed", "-1"], ["seed", "-1"]),
+    (["--model", "force_lookup", "--set", "model_kwargs.min_count=<b>3</b>"], ["model_kwargs.min_count", "int"]),
+    (["--model", "alexnet", "--set", "input_size=[0,0]"], ["input_size", "[0, 0]"]),
+    (["--model", "alexnet", "--set", "input_size=[-64,64]"], ["input_size", "[-64, 64]"]),
+    (["--model", "alexnet", "--set", "input_size=[100000,100000]"], ["input_size", "4096"]),
+])
+def test_values_out_of_range_are_refused_before_the_run_exists(dataset_copy, tmp_path, in_process, args, names):
+    proc = in_process("run", "--data", dataset_copy, "--runs-dir", tmp_path / "runs", "--no-progress", *args)
+    refused(proc, *names)
+    db = tmp_path / "runs" / "mlflow.db"
+    if db.exists():
+        from mlflow.tracking import MlflowClient
+
+        client = MlflowClient(tracking_uri=f"sqlite:///{db}")
+        exp = client.get_experiment_by_name("forscene-bench")
+        assert exp is None or client.search_runs([exp.experiment_id]) == []

@@ -33,12 +33,36 @@ def build_rule(name: str, seed: int, data_dir: Path, kwargs: dict | None = None)
     from benchmark.registry import model_entry
 
     cls = model_entry(name).factory
+    _check_kwarg_types(name, cls, kwargs or {})
     try:
         return cls(**rule_arguments(cls, seed, data_dir, kwargs))
     except TypeError as e:
         raise ConfigError(f"model {name!r}: bad model_kwargs {kwargs} ({e})") from None
     except ValueError as e:
         raise ConfigError(f"model {name!r}: {e}") from None
+
+
+def _check_kwarg_types(name: str, cls, kwargs: dict) -> None:
+    """ConfigError naming a model_kwargs value whose type is not its parameter's default's (a number where a
+    number is expected: an int for an int, an int or a float for a float; a bool for a bool)."""
+    import inspect
+
+    params = inspect.signature(cls).parameters
+    for key, value in kwargs.items():
+        if key not in params or params[key].default is inspect.Parameter.empty or params[key].default is None:
+            continue
+        default = params[key].default
+        if isinstance(default, bool):
+            ok = isinstance(value, bool)
+        elif isinstance(default, int):
+            ok = isinstance(value, int) and not isinstance(value, bool)
+        elif isinstance(default, float):
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        else:
+            continue
+        if not ok:
+            raise ConfigError(f"model {name!r}: model_kwargs.{key} must be a {type(default).__name__} "
+                              f"(default {default!r}), got {value!r}")
 
 
 def fit_predict(name: str, train, test, seed: int, data_dir: Path, kwargs: dict | None = None):

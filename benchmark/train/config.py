@@ -130,6 +130,9 @@ KEYS = [*_OWN[: _OWN.index("default_scenes") + 1], *INPUT_KEYS, *_OWN[_OWN.index
 _DEFAULTS = {k: getattr(RunConfig(), k) for k in KEYS}  # the type of each flat key's value
 
 
+MAX_INPUT_PX = 4096  # a side of the model input: larger would not fit the input cache of any dataset in memory
+
+
 def coerce_value(key: str, value, source: str):
     """``value`` of the flat run-config key ``key`` checked against the field's default type (ints accepted for
     floats); ConfigError naming ``source`` and the key otherwise. Shared with the depth config
@@ -138,8 +141,9 @@ def coerce_value(key: str, value, source: str):
     if key == "input_size":
         ok = isinstance(value, int) or (isinstance(value, (list, tuple)) and len(value) == 2
                                          and all(isinstance(v, int) for v in value))
-        if not ok or (isinstance(value, int) and value < 1):
-            raise ConfigError(f"{source}: input_size must be a positive int or [H, W], got {value!r}")
+        sides = [value] if isinstance(value, int) else list(value) if ok else []
+        if not ok or any(isinstance(v, bool) or not 1 <= v <= MAX_INPUT_PX for v in sides):
+            raise ConfigError(f"{source}: input_size must be an int or [H, W] of 1 to {MAX_INPUT_PX} px, got {value!r}")
         return list(value) if isinstance(value, (list, tuple)) else value
     if key in ("held_out", "depth_model") and isinstance(value, str) and value.strip().lower() in ("", "none"):
         value = None  # `--set held_out=none`: every category seen; `--set depth_model=none`: the newest depth run
@@ -350,6 +354,8 @@ def _check_devices(config: RunConfig) -> None:
 
 def check_config(config: RunConfig) -> None:
     """ConfigError naming the key and its value for anything out of range (before any run, folder or cache)."""
+    if isinstance(config.seed, bool) or not isinstance(config.seed, int) or not 0 <= config.seed < 2 ** 32:
+        raise ConfigError(f"seed must be an integer from 0 to 2**32 - 1, got {config.seed!r}")
     if str(config.precision) not in PRECISIONS:
         raise ConfigError(f"precision must be one of {', '.join(PRECISIONS)}; got {config.precision!r}")
     if config.accelerator not in ACCELERATORS:

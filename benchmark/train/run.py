@@ -235,6 +235,10 @@ def run_experiment(config: RunConfig, *, tracking_uri: str | None = None, runs_d
     factory = model_entry(config.model).factory
     if kind == "rule" and resume is None and hasattr(factory, "prepare"):  # the nearest neighbour: features_from
         config.model_kwargs = factory.prepare(config, tracker, manifest)  # resolved (or refused) before the run exists
+    if kind == "rule":  # bad model_kwargs (a name, a type) refused before the run exists
+        from benchmark.eval.rules import build_rule
+
+        build_rule(config.model, config.seed, data, config.model_kwargs)
     if kind != "rule" and resume is None:  # depth=predicted: the depth run resolved (or refused) before the run exists
         depth_run = _depth_run(config, tracker, manifest)
         if depth_run is not None:
