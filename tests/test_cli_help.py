@@ -34,3 +34,12 @@ def test_every_example_parses(command):
     parser = build_parser()
     args = parser.parse_args([*command.split(), *shlex.split(EXAMPLES[command].replace("<id>", "abc"))])
     assert callable(args.func)
+
+
+@pytest.mark.parametrize("argv", [["sweep", "--data", "D", "--runs-dir", "R", "held-out", "--model", "alexnet"],
+                                  ["sweep", "held-out", "--model", "alexnet", "--data", "D", "--runs-dir", "R"],
+                                  ["sweep", "--data", "D", "--runs-dir", "R", "grid", "--models", "alexnet"],
+                                  ["sweep", "--models", "alexnet", "--data", "D", "--runs-dir", "R"]])
+def test_sweep_options_count_before_or_after_the_sub_command(argv):
+    args = build_parser().parse_args(argv)
+    assert (args.data, args.runs_dir, args.seeds, args.profile) == ("D", "R", "0,1,2", "quick")

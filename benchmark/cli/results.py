@@ -11,28 +11,35 @@ Import-light: MLflow, torch and matplotlib are imported inside the commands.
 
 from __future__ import annotations
 
+import argparse
+
 from benchmark.errors import UserError
 
 EXIT_FAILED = 1  # a sweep run failed, or --check found a regression
 
 
-def _common(p, models: bool) -> None:
+def _common(p, models: bool, inherit: bool = False) -> None:
+    """The sweep options. ``inherit``: a sub-command's copy (``sweep grid`` / ``sweep held-out``), whose defaults
+    are left out so that an option given before the sub-command (``sweep --data D held-out ...``) is kept."""
+    def d(value):
+        return argparse.SUPPRESS if inherit else value
+
     if models:
-        p.add_argument("--models", default=None, help="comma-separated registered models, e.g. force_direction,alexnet")
-    p.add_argument("--seeds", default="0,1,2", help="comma-separated seeds (default: 0,1,2)")
-    p.add_argument("--data", default=None, help="dataset folder (default: data/forscene-procedural, built if missing)")
-    p.add_argument("--profile", default="quick", help="quick | paper | a YAML file (default: quick)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+        p.add_argument("--models", default=d(None), help="comma-separated registered models, e.g. force_direction,alexnet")
+    p.add_argument("--seeds", default=d("0,1,2"), help="comma-separated seeds (default: 0,1,2)")
+    p.add_argument("--data", default=d(None), help="dataset folder (default: data/forscene-procedural, built if missing)")
+    p.add_argument("--profile", default=d("quick"), help="quick | paper | a YAML file (default: quick)")
+    p.add_argument("--set", action="append", default=d([]), metavar="KEY=VALUE",
                    help="a config override for every run of the sweep (as `run --set`)")
-    p.add_argument("--tracking-uri", default=None, help="MLflow store (default: $MLFLOW_TRACKING_URI or sqlite:///runs/mlflow.db)")
-    p.add_argument("--runs-dir", default="runs", help="folder of run files and the default MLflow store (default: runs)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bars")
-    p.add_argument("--engine", choices=("local", "ray"), default="local",
+    p.add_argument("--tracking-uri", default=d(None), help="MLflow store (default: $MLFLOW_TRACKING_URI or sqlite:///runs/mlflow.db)")
+    p.add_argument("--runs-dir", default=d("runs"), help="folder of run files and the default MLflow store (default: runs)")
+    p.add_argument("--no-progress", action="store_true", default=d(False), help="no progress bars")
+    p.add_argument("--engine", choices=("local", "ray"), default=d("local"),
                    help="local: one run after another here (default); ray: each run a Ray task (pip install -e '.[ray]')")
-    p.add_argument("--ray-address", default=None, metavar="ADDR|auto",
+    p.add_argument("--ray-address", default=d(None), metavar="ADDR|auto",
                    help="with --engine ray: the cluster to join (default: start a local Ray instance)")
-    p.add_argument("--cpus-per-run", type=float, default=1.0, help="with --engine ray: CPUs each run's task requests")
-    p.add_argument("--gpus-per-run", type=float, default=0.0, help="with --engine ray: GPUs each run's task requests")
+    p.add_argument("--cpus-per-run", type=float, default=d(1.0), help="with --engine ray: CPUs each run's task requests")
+    p.add_argument("--gpus-per-run", type=float, default=d(0.0), help="with --engine ray: GPUs each run's task requests")
 
 
 def _runner(args):
@@ -59,7 +66,7 @@ def add_parsers(sub) -> None:
     s.set_defaults(func=cmd_sweep_grid)
     kinds = s.add_subparsers(dest="sweep_kind", required=False, metavar="{grid,held-out}")
     g = kinds.add_parser("grid", help="every (model, seed): the same as `sweep --models ...`")
-    _common(g, models=True)
+    _common(g, models=True, inherit=True)
     g.set_defaults(func=cmd_sweep_grid)
     h = kinds.add_parser("held-out", help="the paper's Table 2: one run per held-out category, plus all seen",
                          description="For each category c: train without the training and validation pushes whose "
@@ -70,7 +77,7 @@ def add_parsers(sub) -> None:
 
     h.add_argument("--categories", default=",".join(PAPER_HELD_OUT),
                    help="comma-separated categories, or 'all' (default: the paper's ten)")
-    _common(h, models=False)
+    _common(h, models=False, inherit=True)
     h.set_defaults(func=cmd_sweep_held_out)
 
     lb = sub.add_parser("leaderboard", help="tables and plots of every finished run in MLflow, per dataset",
