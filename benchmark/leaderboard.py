@@ -973,8 +973,9 @@ def _relaxed(g: Group) -> dict:
 # --------------------------------------------------------------------------------------------- check
 
 
-def check(groups: list[Group], expected_csv) -> list[str]:
-    """Failures of the tables against an expected-numbers file (empty: all within tolerance)."""
+def read_expected(expected_csv):
+    """The expected-numbers file as a DataFrame, every row checked (UserError naming the file, line and field):
+    read before any output is written."""
     import pandas as pd
 
     from benchmark.errors import UserError
@@ -988,15 +989,32 @@ def check(groups: list[Group], expected_csv) -> list[str]:
     missing = [c for c in need if c not in exp.columns]
     if missing:
         raise UserError(f"{path}: missing columns {missing}; expected {', '.join(need)}")
-    failures = []
+    if exp.empty:
+        raise UserError(f"{path}: no expected numbers (a header and no rows): a check of nothing cannot pass")
     for i, row in exp.iterrows():
-        where = f"{path.name} line {i + 2}: {row['method']}" + (f" held out {row['held_out']}" if row["held_out"] else "") \
-                + f" {row['metric']} on dataset {row['dataset']}"
+        where = f"{path.name} line {i + 2}"
         try:
             expected, tol = float(row["expected"]), float(row["tolerance"])
         except ValueError:
             raise UserError(f"{where}: expected and tolerance must be numbers") from None
-        matches = [g for g in groups if g.dataset_id.startswith(str(row["dataset"]))]
+        if not (math.isfinite(expected) and math.isfinite(tol) and tol >= 0):
+            raise UserError(f"{where}: expected must be a finite number and tolerance a finite number >= 0, got "
+                            f"{row['expected']!r} and {row['tolerance']!r}")
+        if not str(row["dataset"]).strip():
+            raise UserError(f"{where}: field 'dataset' is empty (a dataset ID prefix, e.g. 3bf7692f6666)")
+    return exp
+
+
+def check(groups: list[Group], expected_csv) -> list[str]:
+    """Failures of the tables against an expected-numbers file (empty: all within tolerance)."""
+    path = Path(expected_csv)
+    exp = read_expected(path)
+    failures = []
+    for i, row in exp.iterrows():
+        where = f"{path.name} line {i + 2}: {row['method']}" + (f" held out {row['held_out']}" if row["held_out"] else "") \
+                + f" {row['metric']} on dataset {row['dataset']}"
+        expected, tol = float(row["expected"]), float(row["tolerance"])
+        matches = [g for g in groups if g.primary and g.dataset_id.startswith(str(row["dataset"]))]
         if len(matches) != 1:
             failures.append(f"{where}: {'no' if not matches else 'more than one'} dataset in the store matches")
             continue

@@ -300,3 +300,28 @@ def test_floor_margins_on_hand_computed_cases():
     assert df.loc["c", "margin"] == pytest.approx(15.0) and not df.loc["c", "clears"]  # one run: no spread to beat
     assert list(df.index) == ["c", "a", "b"] and "force_direction" not in df.index
     assert floor_margins(records, floor="most_frequent").empty
+
+
+@pytest.mark.parametrize("body, names", [
+    ("", ["no expected numbers"]),
+    ("3bf7692f6666,force_lookup,,exact,nan,0.5\n", ["line 2", "finite"]),
+    ("3bf7692f6666,force_lookup,,exact,41.3,-1\n", ["line 2", ">= 0"]),
+    (",force_lookup,,exact,41.3,0.5\n", ["line 2", "'dataset' is empty"]),
+])
+def test_an_expected_numbers_file_that_checks_nothing_is_refused(tmp_path, body, names):
+    from benchmark.errors import UserError
+    from benchmark.leaderboard import read_expected
+
+    path = tmp_path / "expected.csv"
+    path.write_text("dataset,method,held_out,metric,expected,tolerance\n" + body)
+    with pytest.raises(UserError) as e:
+        read_expected(path)
+    assert all(n in str(e.value) for n in names), str(e.value)
+
+
+def test_check_is_read_before_any_output_is_written(tmp_path):
+    (tmp_path / "expected.csv").write_text("dataset,method,held_out,metric,expected,tolerance\n")
+    out = tmp_path / "lb"
+    rc, _ = run_cli(["leaderboard", "--records", str(REPO / "leaderboards" / "results"), "--out", str(out),
+                     "--check", str(tmp_path / "expected.csv")])
+    assert rc == 2 and not out.exists()

@@ -236,6 +236,10 @@ def cmd_leaderboard(args) -> int:
                         "not --records")
     if args.rerun_rules and not args.rescore:
         raise UserError("--rerun-rules goes with --rescore DATA")
+    if args.check:
+        from benchmark.leaderboard import read_expected
+
+        read_expected(args.check)  # a malformed file is refused before anything is written
     if args.records and args.with_records:
         raise UserError("--records reads committed records instead of a store, --with-records beside one: give one")
     records = None
