@@ -3,13 +3,19 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+TEST_STAMP := $(VENV)/.installed-test
 
 # constraints.txt is the locked environment: the exact versions the reference results were made with.
+# `make run` installs what running needs; `make test` adds the test extra (pytest, Ray, psycopg).
 $(STAMP): pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --upgrade pip
-	$(BIN)/pip install -c constraints.txt -e '.[test]'
+	$(BIN)/pip install -c constraints.txt -e .
 	touch $(STAMP)
+
+$(TEST_STAMP): $(STAMP)
+	$(BIN)/pip install -c constraints.txt -e '.[test]'
+	touch $(TEST_STAMP)
 
 .PHONY: install run test bench lock
 install: $(STAMP)
@@ -28,10 +34,10 @@ lock:
 run: $(STAMP)
 	$(BIN)/forscene-bench run --model resnet_depth
 
-test: $(STAMP)
+test: $(TEST_STAMP)
 	$(BIN)/python -m pytest -q
 
-bench: $(STAMP)
+bench: $(TEST_STAMP)
 	$(BIN)/python speed/bench_data.py
 	$(BIN)/python speed/bench_sunrgbd.py
 	$(BIN)/python speed/bench_evaluator.py

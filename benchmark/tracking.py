@@ -48,6 +48,24 @@ DB_SCHEMES = ("sqlite", "postgresql", "mysql", "mssql")  # MLflow SQLAlchemy sto
 SERVER_SCHEMES = ("http", "https")
 
 
+DRIVERS = {"postgresql": ("psycopg", "postgres"), "postgresql+psycopg": ("psycopg", "postgres"),
+           "postgresql+psycopg2": ("psycopg2", None), "mysql": ("MySQLdb", None), "mysql+pymysql": ("pymysql", None)}
+
+
+def _check_driver(uri: str, scheme: str) -> None:
+    """UserError naming the URI and the package when the database driver its scheme needs is not installed."""
+    import importlib.util
+
+    from benchmark.errors import UserError
+
+    module, extra = DRIVERS.get(scheme, (None, None))
+    if module is not None and importlib.util.find_spec(module) is None:
+        how = (f"pip install -c constraints.txt -e '.[{extra}]'" if extra else f"install the Python package of "
+               f"{module!r}")
+        raise UserError(f"tracking URI {uri.split('@')[-1] if '@' in uri else uri!r}: its database driver "
+                        f"{module!r} is not installed; {how}")
+
+
 def check_tracking_uri(uri: str, runs_dir: str | os.PathLike = DEFAULT_RUNS_DIR, timeout: float = 5.0) -> None:
     """Before any run, folder or download: a UserError naming the tracking URI if MLflow cannot use it.
 
@@ -75,7 +93,7 @@ def check_tracking_uri(uri: str, runs_dir: str | os.PathLike = DEFAULT_RUNS_DIR,
             raise UserError(f"tracking URI {uri!r}: {db} is a folder, not a database file")
         check_output_folder(db.parent, f"tracking URI {uri!r}: folder")
     elif scheme.split("+", 1)[0] in DB_SCHEMES or scheme == "databricks":
-        pass  # a database server or Databricks: MLflow reports its own connection errors
+        _check_driver(uri, scheme)  # a database server or Databricks: MLflow reports its own connection errors
     elif scheme in ("", "file"):
         check_output_folder(Path(parsed.path if scheme else uri), f"tracking URI {uri!r}: folder")
     elif scheme in SERVER_SCHEMES:

@@ -666,3 +666,19 @@ def test_values_out_of_range_are_refused_before_the_run_exists(dataset_copy, tmp
         client = MlflowClient(tracking_uri=f"sqlite:///{db}")
         exp = client.get_experiment_by_name("forscene-bench")
         assert exp is None or client.search_runs([exp.experiment_id]) == []
+
+
+def test_a_database_uri_without_its_driver_names_the_package(tmp_path, monkeypatch):
+    import importlib.util
+
+    from benchmark.errors import UserError
+    from benchmark.tracking import check_tracking_uri
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name in ("MySQLdb", "psycopg")
+                        else real(name, *a))
+    with pytest.raises(UserError, match="'MySQLdb' is not installed") as e:
+        check_tracking_uri("mysql://user:secret@db.example/mlflow", tmp_path / "runs")
+    assert "secret" not in str(e.value)  # the password is not printed
+    with pytest.raises(UserError, match=r"'psycopg' is not installed; pip install .*\[postgres\]"):
+        check_tracking_uri("postgresql://u:p@db.example/mlflow", tmp_path / "runs")
