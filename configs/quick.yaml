@@ -1,10 +1,13 @@
 description: >
-  The built-in default: a few minutes on a 2-core CPU on the default dataset (200 procedural scenes, about
-  3,500 training pushes). It departs from the paper's recipe (configs/paper.yaml) where a few hundred CPU
-  steps from scratch need it, each measured on the default dataset (val exact; most-frequent baseline 10-14%):
+  The built-in default: about 10 minutes a network on a 2-core CPU on the standard dataset (960 procedural
+  rooms, 13,164 training pushes). It departs from the paper's recipe (configs/paper.yaml) where a few hundred
+  CPU steps from scratch need it. The settings below were measured on the format-2 default dataset (200 rooms;
+  val exact, most-frequent baseline 10-14%) unless a line says otherwise; the protocol (which weights are
+  tested, the mirror average) and the warm-up were re-decided on the standard dataset's validation split
+  (docs/protocol.md):
   * 64 px input (the smallest AlexNet's pooling stack accepts is 63), fc6/fc7 512 wide and 256 RNN hidden
     units instead of 4096 / 1000, no ImageNet init;
-  * the force blob widened to sigma = 6 input px (force_sigma_min_px): REFERENCE.md's 5 px at 640 px source
+  * the force blob widened to sigma = 6 input px (force_sigma_min_px): the paper code's 5 px at 640 px source
     is 0.5 px at 64 px, a one-pixel dot whose colour the from-scratch force tower learns slowly. Measured with
     the force tower alone learning the azimuth class (dataset format 1, 300 AdamW steps, lr 1e-3): 61% val
     accuracy at sigma 2 px, 74% at 6 px;
@@ -51,17 +54,9 @@ defaults:
 models:
   "alexnet*": &paper_four  # the paper's four CNN-RNNs (alexnet, alexnet_depth, resnet, resnet_depth; not regression_*):
     # * force_warmup_steps 600: the from-scratch AlexNet force tower first learns to read synthetic force images
-    #   (benchmark/train/force_warmup.py; no dataset push): alexnet_depth test exact 35.9 +- 1.0 -> 37.9 +- 0.8;
-    # * eval_mirror: validation, test and predict take the mean of the softmaxes of the push and of its mirror image
-    #   (the physics is symmetric, the training already sees mirrored pushes): on the best checkpoints of 17 finished
-    #   runs of the four without it, +1.8 test exact on average, up on 16 (-0.2 to +6.1; leaderboards/probes/mirror_probe.py).
-    #   With both, seeds 0-2 (README "Floors and ceilings"): alexnet_depth 39.1 +- 1.1, resnet 38.7 +- 1.3,
-    #   resnet_depth 37.6 +- 1.5, alexnet 36.4 +- 2.5 test exact against force_direction's 35.3;
-    # * model_selection false: train on train for max_steps and test the last weights, as the paper's protocol
-    #   does (no validation runs). Picking the best of five validations on the 864 val pushes (binomial sd of
-    #   val exact ~1.6 points, more than the checkpoints differ by after step ~600) picked noise: on the 13 runs of
-    #   the four with both settings above, the last weights tested +0.9 above the selected ones on average, up on 8,
-    #   alexnet 36.4 +- 2.5 -> 38.5 +- 1.3 (leaderboards/probes/selection_probe.py; README "What else was tried")
+    #   (benchmark/train/force_warmup.py; no dataset push). Chosen on validation (docs/protocol.md, standard
+    #   dataset, seed 0): val exact +7.4 for resnet_depth, -1.3 for alexnet_depth, +3.1 pooled; kept for the four.
+    #   (The mirror average and last-weights testing are the defaults' protocol above, also chosen on validation.)
     # * fused_optimizer: torch's fused AdamW kernel, the same update in one pass over the weights (to float rounding,
     #   tests/test_training.py): per step on synthetic batches, 2 threads, alexnet_depth 328 -> 234 ms, resnet_depth
     #   658 -> 575 ms (speed/bench_training.py model_throughput); for the 10-minute budget on 2 CPU cores
