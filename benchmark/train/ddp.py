@@ -316,6 +316,6 @@ class NullTracker:
         self.uri = uri
 
     def __getattr__(self, name):
-        if name in ("log_params", "set_tags", "log_metrics", "log_artifact", "log_text"):
+        if name.startswith(("log_", "set_")):  # every write of benchmark.tracking.Tracker: nothing
             return lambda *args, **kwargs: None
         raise AttributeError(name)
