@@ -85,7 +85,8 @@ def tiny_sets(**extra) -> list[str]:
     """``--set`` overrides for a seconds-long CLI run on the tiny dataset with the tiny model variants."""
     values = {"input_size": TINY_SIZE, "batch_size": 16, "eval_batch_size": 128, "val_every_n_epochs": 1,
               "checkpoint_every_n_steps": 2, "model_kwargs.hidden": 32, "model_kwargs.fc_width": 64,
-              "threads": 2, "force_warmup_steps": 0, "model_selection": True,  # the warm-up: tests/test_force_warmup.py;
+              "threads": 2, "force_warmup_steps": 0, "model_selection": True, "val_every_n_steps": 0,  # warm-up:
+              # tests/test_force_warmup.py; validation by epochs (every 400 steps is the profile's: tests/test_protocol.py);
               **extra}  # model selection: the quick profile's four test their last weights, these runs validate too
     return [f"{k}={v}" for k, v in values.items()]
 

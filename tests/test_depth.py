@@ -459,7 +459,7 @@ def test_depth_config_reads_values_as_the_run_config_does():
                         ("si_lambda=abc", "si_lambda must be a number"),
                         ("batch_size=true", "batch_size must be an integer"),
                         ("hflip=3", "hflip must be true or false"),
-                        ("input_size=[0, 64]", "at least 32 px"),
+                        ("input_size=[16, 64]", "at least 32 px"),
                         ("max_steps=null", "max_steps may not be null"),
                         ("colour=red", "unknown depth config key 'colour'")]:
         with pytest.raises(ConfigError, match=match):

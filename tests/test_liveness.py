@@ -150,7 +150,8 @@ def _unfinished_run(tmp_path, status: str = "RUNNING", held_out=None, name: str 
     (run_dir / "checkpoints").mkdir(parents=True)
     (run_dir / "config.yaml").write_text(config_yaml(config))
     buffer = io.BytesIO()
-    torch.save({"global_step": 2}, buffer)
+    torch.save({"pytorch-lightning_version": "2.6", "state_dict": {}, "loops": {}, "hyper_parameters": {},
+                "global_step": 2}, buffer)  # the keys resume checks for (benchmark.train.run._check_checkpoint_archive)
     (run_dir / "checkpoints" / "last.ckpt").write_bytes(buffer.getvalue())
     return uri, run_id, run_dir
 

@@ -189,4 +189,5 @@ def test_leaderboard_from_postgresql_equals_sqlite(pg_runs, tiny_dataset, tmp_pa
     assert len(pg) == 1 and pg.loc[0, "method"] == "most_frequent" and pg.loc[0, "runs"] == RUNS
     for board, uri in ((pg, pg_runs["uri"]), (lite, sqlite_uri)):  # each lists its own store's runs
         assert set(board.loc[0, "run_ids"].split(",")) == {r.info.run_id for r in complete_runs(uri)}
-    pd.testing.assert_frame_equal(pg.drop(columns="run_ids"), lite.drop(columns="run_ids"))
+    same = ["run_ids", "wall_s_mean"]  # the two stores' runs are different runs: their ids and run times differ
+    pd.testing.assert_frame_equal(pg.drop(columns=same), lite.drop(columns=same))

@@ -85,7 +85,9 @@ def regression_run(store, tiny_dataset) -> dict:
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         rc = cli.main(["run", "--model", "regression_resnet", "--data", str(tiny_dataset), "--tracking-uri",
-                       store["uri"], "--runs-dir", str(store["runs"]), "--max-steps", "4", "--no-progress", *SETS])
+                       store["uri"], "--runs-dir", str(store["runs"]), "--max-steps", "4", "--no-progress", *SETS,
+                       "--set", "eval_mirror=false"])  # the push alone: decoded below by hand (the mirror average of a
+    # regression: tests/test_eval_mirror.py)
     return {"rc": rc, "err": err.getvalue(), "run_id": run_id_of(out.getvalue()) if rc == 0 else None}
 
 
