@@ -364,11 +364,24 @@ class Group:
         return int(self.records[0].metrics.get("n", 0)) if self.records else 0
 
 
+def paired_test(base, other, rng_seed: int = 0, n_boot: int | None = None) -> dict | None:
+    """The paired bootstrap of ``mean(other) - mean(base)`` over the pushes both per-push Series score
+    (:func:`seed_share_by_push`), or None when either is missing or they share no push."""
+    from benchmark.eval.significance import N_BOOT, paired_bootstrap
+
+    if base is None or other is None:
+        return None
+    common = base.index.intersection(other.index)
+    if len(common) == 0:
+        return None
+    return paired_bootstrap(base.loc[common].to_numpy(float), other.loc[common].to_numpy(float),
+                            np.random.default_rng(rng_seed), n_boot or N_BOOT)
+
+
 def zoo_table(records: list[Record], reference: dict, rng_seed: int = 0, n_boot: int | None = None):
     """One row per method (all-seen runs): mean and std (%) per column, runs, Δ exact to the best and p."""
     import pandas as pd
 
-    from benchmark.eval.significance import N_BOOT, paired_bootstrap
 
     by_method: dict[tuple, list[Record]] = {}
     for r in records:
@@ -393,15 +406,10 @@ def zoo_table(records: list[Record], reference: dict, rng_seed: int = 0, n_boot:
     if len(candidates):
         best = candidates.iloc[0]["method"]
         df.loc[df["method"] == best, "best"] = True
-        b = scores[best]
         for i, m in df["method"].items():
-            if m == best or scores[m] is None:
+            test = None if m == best else paired_test(scores[m], scores[best], rng_seed, n_boot)
+            if test is None:
                 continue
-            common = b.index.intersection(scores[m].index)
-            if len(common) == 0:
-                continue
-            test = paired_bootstrap(scores[m].loc[common].to_numpy(float), b.loc[common].to_numpy(float),
-                                    np.random.default_rng(rng_seed), n_boot or N_BOOT)
             df.loc[i, "delta_exact_to_best"] = -100.0 * test["delta"]  # the row minus the best, points
             df.loc[i, "p_vs_best"] = test["p"]
     _delta_to_floor(df, scores, rng_seed, n_boot)
@@ -438,7 +446,6 @@ def _delta_to_floor(df, scores: dict, rng_seed: int, n_boot: int | None) -> None
     """Columns ``floor``, ``delta_to_floor``, ``delta_to_floor_low`` / ``_high``: each row's exact minus the
     strongest floor's (the floor row of highest mean exact), points, with the paired bootstrap's 95% interval over
     the same test pushes (a method's runs averaged per push)."""
-    from benchmark.eval.significance import N_BOOT, paired_bootstrap
 
     for c in ("delta_to_floor", "delta_to_floor_low", "delta_to_floor_high", "p_vs_floor"):
         df[c] = float("nan")
@@ -448,15 +455,10 @@ def _delta_to_floor(df, scores: dict, rng_seed: int, n_boot: int | None) -> None
         return
     floor = floors.iloc[0]["method"]  # df is sorted by exact, highest first
     df["floor"] = floor
-    f = scores[floor]
     for i, m in df["method"].items():
-        if m == floor or scores[m] is None:
+        test = None if m == floor else paired_test(scores[floor], scores[m], rng_seed, n_boot)
+        if test is None:
             continue
-        common = f.index.intersection(scores[m].index)
-        if len(common) == 0:
-            continue
-        test = paired_bootstrap(f.loc[common].to_numpy(float), scores[m].loc[common].to_numpy(float),
-                                np.random.default_rng(rng_seed), n_boot or N_BOOT)
         df.loc[i, ["delta_to_floor", "delta_to_floor_low", "delta_to_floor_high", "p_vs_floor"]] = (
             100.0 * test["delta"], 100.0 * test["low"], 100.0 * test["high"], test["p"])
 
@@ -548,7 +550,6 @@ def variants_table(variants: list[Record], main: list[Record], rng_seed: int = 0
     95% interval (``-`` where that method has no runs here)."""
     import pandas as pd
 
-    from benchmark.eval.significance import N_BOOT, paired_bootstrap
 
     by_label: dict[str, list[Record]] = {}
     for r in variants:
@@ -566,14 +567,10 @@ def variants_table(variants: list[Record], main: list[Record], rng_seed: int = 0
         for c in ("exact", "expected_exact", "scene_decided/exact"):
             row[f"{c}_mean"], row[f"{c}_std"] = mean_std([100.0 * r.metrics.get(c, float("nan")) for r in runs])
         row["delta_to_base"] = row["delta_to_base_low"] = row["delta_to_base_high"] = float("nan")
-        mine, theirs = seed_share_by_push(runs), seed_share_by_push(bases.get(base, []))
-        if mine is not None and theirs is not None:
-            common = theirs.index.intersection(mine.index)
-            if len(common):
-                t = paired_bootstrap(theirs.loc[common].to_numpy(float), mine.loc[common].to_numpy(float),
-                                     np.random.default_rng(rng_seed), n_boot or N_BOOT)
-                row["delta_to_base"], row["delta_to_base_low"], row["delta_to_base_high"] = (
-                    100.0 * t["delta"], 100.0 * t["low"], 100.0 * t["high"])
+        t = paired_test(seed_share_by_push(bases.get(base, [])), seed_share_by_push(runs), rng_seed, n_boot)
+        if t is not None:
+            row["delta_to_base"], row["delta_to_base_low"], row["delta_to_base_high"] = (
+                100.0 * t["delta"], 100.0 * t["low"], 100.0 * t["high"])
         rows.append(row)
     return pd.DataFrame(rows)
 
