@@ -404,6 +404,17 @@ def validates(config: RunConfig) -> bool:
     return bool(config.model_selection or (config.val_every_n_steps and "val" not in config.train_splits))
 
 
+def read_weights_only(path, prefix: str = "", hint: str = ""):
+    """``torch.load(path, weights_only=True)``: tensors and plain data only, so a file that carries code is refused
+    before any of it runs (an explicit True, which TORCH_FORCE_NO_WEIGHTS_ONLY_LOAD cannot override). Anything
+    unreadable is a CheckpointError ``{prefix}{path}: not a readable weights-only checkpoint (...){hint}``."""
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001 - whatever the file is, it is not a checkpoint we can read
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise CheckpointError(f"{prefix}{path}: not a readable weights-only checkpoint ({first[:200]}){hint}") from None
+
+
 def load_checkpoint(path) -> tuple[torch.nn.Module, RunConfig]:
     """A checkpoint written by ``forscene-bench run`` -> (model in eval mode on CPU, its config).
 
@@ -412,11 +423,7 @@ def load_checkpoint(path) -> tuple[torch.nn.Module, RunConfig]:
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"{path}: checkpoint not found")
-    try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # noqa: BLE001 - whatever the file is, it is not a checkpoint we can read
-        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        raise CheckpointError(f"{path}: not a readable weights-only checkpoint ({first[:200]})") from None
+    ckpt = read_weights_only(path)
     hp = ckpt.get("hyper_parameters", {}) if isinstance(ckpt, dict) else {}
     if "config" not in hp or "state_dict" not in ckpt:
         raise CheckpointError(f"{path}: not a checkpoint written by `forscene-bench run` (no config in it)")

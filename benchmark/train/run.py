@@ -106,14 +106,9 @@ def _check_checkpoint_archive(path: Path) -> None:
     if bad is not None:
         raise CheckpointError(f"--resume: {path} is truncated or corrupt ({bad}); delete it and start the run again "
                               "without --resume")
-    import torch
+    from benchmark.train.recipe import read_weights_only
 
-    try:  # weights-only: tensors and plain data; a file that carries code is refused before any of it runs
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # noqa: BLE001
-        first = (str(e).strip().splitlines() or [type(e).__name__])[0]
-        raise CheckpointError(f"--resume: {path} is not a weights-only checkpoint ({first[:200]}); delete it and "
-                              "start the run again without --resume") from None
+    ckpt = read_weights_only(path, "--resume: ", "; delete it and start the run again without --resume")
     missing = [k for k in ("pytorch-lightning_version", "state_dict", "loops", "hyper_parameters")
                if not isinstance(ckpt, dict) or k not in ckpt]
     if missing:
