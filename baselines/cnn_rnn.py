@@ -12,11 +12,11 @@ plain ``nn.Linear(hidDim, outDim)`` to the hidden state, which is itself the out
 we read the ReLU as the one in front of g: g(h) = Linear(ReLU(h)) = Linear(h_t), since h_t is already a ReLU
 output. Logits are unconstrained and go to a cross entropy (the softmax lives in the loss / in argmax).
 
-Unlike the released code (separate weights per step, no identity init; REFERENCE.md), we follow the text: W is
-shared across steps and its recurrent block is initialised to the identity, after Le et al. 2015 (IRNN), whom
-the paper cites; the I-block and W0 are drawn from N(0, ``input_init_std``), biases zero. The input I is the
-same at every step and no predicted label is fed back, so the whole sequence is one unrolled pass (no teacher
-forcing) and greedy decoding is a per-step argmax, cut at the first stop.
+Unlike the released code (separate weights per step, no identity init; docs/conventions.md, "The released
+code"), we follow the text: W is shared across steps and its recurrent block is initialised to the identity,
+after Le et al. 2015 (IRNN), whom the paper cites; the I-block and W0 are drawn from N(0, ``input_init_std``),
+biases zero. The input I is the same at every step and no predicted label is fed back, so the whole sequence is
+one unrolled pass (no teacher forcing) and greedy decoding is a per-step argmax, cut at the first stop.
 """
 
 from __future__ import annotations

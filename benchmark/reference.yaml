@@ -1,6 +1,6 @@
 # The paper's reference numbers (Mottaghi et al., ECCV 2016), percent, on the paper's own dataset: ForScene
-# built from SUN RGB-D, test set of 34,777 sequences, GPU, the paper's recipe. Source: REFERENCE.md (../shared/
-# beside the repository), "Paper reference numbers". `forscene-bench leaderboard` prints each number beside both
+# built from SUN RGB-D, test set of 34,777 sequences, GPU, the paper's recipe. Source: Tables 1 and 2 (see
+# docs/conventions.md, "Paper reference numbers"). `forscene-bench leaderboard` prints each number beside both
 # of our readings (below) and marks it as another dataset; it is never averaged with ours. Package data of
 # `benchmark` (pyproject.toml), read by benchmark/leaderboard.py with importlib.resources, so an installed wheel
 # has it too.

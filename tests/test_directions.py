@@ -1,4 +1,5 @@
-"""The label convention of REFERENCE.md: 17 directions + stop, quantisation, stop threshold, padding."""
+"""The label convention of docs/conventions.md, "Directions and stop": 17 directions + stop, quantisation, stop
+threshold, padding."""
 
 from __future__ import annotations
 

@@ -181,7 +181,7 @@ def test_paper_numbers_beside_both_readings(board):
 
     ref = load_reference()
     assert set(ref["readings"]) == {"exact", "exact_moving"}
-    assert paper_numbers(ref, "alexnet", "network") == (16.5, 59.8)  # REFERENCE.md, Table 1
+    assert paper_numbers(ref, "alexnet", "network") == (16.5, 59.8)  # docs/conventions.md, "Paper reference numbers"
     assert np.isnan(paper_numbers(ref, "alexnet", "submission")[0])
     md = (board["out"] / "leaderboard.md").read_text()
     assert "Reading `exact`:" in md and "Reading `exact_moving`:" in md and "another dataset" in md

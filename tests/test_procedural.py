@@ -147,7 +147,8 @@ def test_scene_basics(scenes):
         assert (cam.width, cam.height) == (640, 480)
         assert cfg.camera_height[0] <= cam.position[2] <= cfg.camera_height[1]
         assert abs(cam.K[0, 0] - cfg.focal_px) <= cfg.focal_jitter_px
-        # the viewing direction's floor projection is +y (REFERENCE.md world frame); pitch 0..30 deg down
+        # the viewing direction's floor projection is +y (docs/conventions.md, "World frame and units");
+        # pitch 0..30 deg down
         forward = cam.R[2]  # camera z axis in world coordinates
         assert abs(forward[0]) < 1e-9 and forward[1] > 0
         pitch = np.degrees(np.arctan2(-forward[2], forward[1]))

@@ -1,4 +1,4 @@
-"""The evaluator: label arrays in, a flat dict of named metrics out (REFERENCE.md, "Metrics").
+"""The evaluator: label arrays in, a flat dict of named metrics out (docs/conventions.md, "Metrics").
 
 A tiny contract in the manner of OGB's ``Evaluator(name).eval(...)`` and ``phyre.Evaluator``: it never needs
 a model, only two integer arrays of shape ``(N, 6)`` holding class indices 0-17 (17 = stop), as stored by the

@@ -11,7 +11,8 @@ the push table's ``velocities`` column, what the regression baseline is trained 
 ``benchmark.scenes.categories.PUSHED_CATEGORIES``, -1 for another name: a training target of auxiliary tasks,
 never a model input).
 
-:func:`make_model_inputs` turns it into what a model sees (paper, "Model architecture"; REFERENCE.md):
+:func:`make_model_inputs` turns it into what a model sees (paper, "Model architecture"; docs/conventions.md,
+"Force image"):
 
 * ``image`` (B, 4|5, H, W) float32: RGB normalised with the ImageNet mean / std, then the mask channel M (the
   query object's 2D box, Gaussian-blurred, sigma ``force_image.MASK_SIGMA_PX`` = 10 px at source resolution,
@@ -45,7 +46,7 @@ from benchmark.labels.directions import STOP
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)  # RGB normalisation of the image tower input (torchvision's)
 IMAGENET_STD = (0.229, 0.224, 0.225)
-DEPTH_MAX_M = 8.0  # depth is clamped at 8 m (REFERENCE.md, SUN RGB-D) before scaling to [0, 1]
+DEPTH_MAX_M = 8.0  # depth is clamped at 8 m (docs/conventions.md, "SUN RGB-D on disk") before scaling to [0, 1]
 DEPTH_CENTRE, DEPTH_SCALE = 0.5, 0.25  # depth channel = (d / 8 m - centre) / scale
 
 
@@ -132,8 +133,8 @@ def mirrored_model_inputs(raw: dict[str, torch.Tensor], depth: bool, force_sigma
 
 
 def force_sigma_source_px(src_hw: tuple[int, int], out_hw: tuple[int, int], min_out_px: float = 0.0) -> float:
-    """The force blob's sigma in source pixels: REFERENCE.md's 5 px, widened if asked so that it is at least
-    ``min_out_px`` output pixels along both axes (0: never widened)."""
+    """The force blob's sigma in source pixels: the 5 px of docs/conventions.md, "Force image", widened if asked
+    so that it is at least ``min_out_px`` output pixels along both axes (0: never widened)."""
     scale = max(src_hw[0] / out_hw[0], src_hw[1] / out_hw[1])  # source px per output px, coarser axis
     return max(FORCE_SIGMA_PX, min_out_px * scale)
 
@@ -159,7 +160,8 @@ def make_model_inputs(raw: dict[str, torch.Tensor], depth: bool, force_sigma_min
     ``row`` through.
     Force images and masks are rendered per distinct source size in the batch (one group when all images
     share a sensor). ``force_sigma_min_px``: the smallest blob sigma in *output* pixels (see
-    :func:`force_sigma_source_px`); 0 keeps REFERENCE.md's 5 source pixels at every input size.
+    :func:`force_sigma_source_px`); 0 keeps the 5 source pixels of docs/conventions.md, "Force image", at every
+    input size.
     """
     rgb = raw["rgb"]  # (B, H, W, 3) uint8
     device = rgb.device

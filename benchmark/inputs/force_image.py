@@ -1,7 +1,7 @@
 """Input encodings: the force image (force tower input) and the mask channel M (image tower input).
 
-Force image (paper, "Force representation"; REFERENCE.md, "Force image"): a Gaussian blob centred at the
-impact pixel, sigma = ``FORCE_SIGMA_PX`` = 5 px at the *source* image's resolution, coloured by a colour
+Force image (paper, "Force representation"; docs/conventions.md, "Force image"): a Gaussian blob centred at
+the impact pixel, sigma = ``FORCE_SIGMA_PX`` = 5 px at the *source* image's resolution, coloured by a colour
 wheel in HSV:
 
 * hue        = the force's azimuth phi in degrees (0 along +x world, 90 along +y, counter-clockwise);

@@ -1,6 +1,6 @@
-"""The label space: 17 quantised velocity directions plus ``stop`` (REFERENCE.md, "Directions").
+"""The label space: 17 quantised velocity directions plus ``stop`` (docs/conventions.md, "Directions and stop").
 
-World frame (REFERENCE.md): x right, y forward (away from the camera), z up.
+World frame (docs/conventions.md, "World frame and units"): x right, y forward (away from the camera), z up.
 
 * 0-7   horizontal, azimuth 0, 45, ..., 315 degrees (0 along +x, 90 along +y, counter-clockwise from above)
 * 8-15  the same azimuths, 45 degrees below the horizontal

@@ -27,7 +27,8 @@ _TRAILING_DIGITS = re.compile(r"\d+$")
 
 
 def normalise_name(raw: str) -> str:
-    """SUN RGB-D name normalisation (REFERENCE.md): lower case, cut at ':', spaces to '_', strip trailing digits.
+    """SUN RGB-D name normalisation (docs/conventions.md, "SUN RGB-D on disk"): lower case, cut at ':', spaces
+    to '_', strip trailing digits.
 
     >>> normalise_name("Sofa Chair:2")
     'sofa_chair'

@@ -1,7 +1,7 @@
 """The scene model: one plain description shared by every scene source (procedural rooms, SUN RGB-D).
 
-It knows nothing about physics or rendering. Frame and units (REFERENCE.md): the SUN RGB-D upright frame in
-metres, x right, y forward (the camera's viewing direction projected on the floor), z up.
+It knows nothing about physics or rendering. Frame and units (docs/conventions.md, "World frame and units"): the
+SUN RGB-D upright frame in metres, x right, y forward (the camera's viewing direction projected on the floor), z up.
 
 The *scene JSON* is the documented, hand-writable form of a :class:`Scene`::
 

@@ -8,9 +8,9 @@ within a few cm of the supporter's edge. Together these give every case of the p
 flush against a wall, an object near a support edge, objects touching a neighbour, and free objects.
 
 Placement is done in a *room frame* (axis-aligned walls, camera near the wall ``y = 0`` looking into the room),
-then everything is moved into the project's world frame (REFERENCE.md): camera above the origin, x right,
-y forward (the camera heading projected on the floor), z up. So the walls are not axis-aligned in the world,
-as in SUN RGB-D.
+then everything is moved into the project's world frame (docs/conventions.md, "World frame and units"): camera
+above the origin, x right, y forward (the camera heading projected on the floor), z up. So the walls are not
+axis-aligned in the world, as in SUN RGB-D.
 
 ``generate_scene(scene_id, rng, config)`` is pure Python + numpy and takes about 1 ms (~30 boxes). The same rng
 seed gives the same scene. Public: :class:`ProceduralConfig`, :func:`generate_scene`, :data:`SIZE_PRIORS` and

@@ -1,8 +1,9 @@
 """The pybullet adapter: the only module that speaks pybullet for simulation.
 
 It owns its client id (several simulators in one process work), sets every engine parameter in one place
-(:class:`PhysicsConfig`, defaults from the released Blender/Bullet settings in REFERENCE.md) and converts
-conventions at this boundary: pybullet quaternions are (x, y, z, w); our boxes carry a yaw in radians.
+(:class:`PhysicsConfig`, defaults from the released Blender/Bullet settings: docs/conventions.md, "Physics
+defaults") and converts conventions at this boundary: pybullet quaternions are (x, y, z, w); our boxes carry a
+yaw in radians.
 
 Policy for annotated boxes that overlap or float (both occur in SUN RGB-D):
 * pairs of boxes that interpenetrate by more than ``overlap_tolerance`` when the scene is built never

@@ -44,7 +44,8 @@ class RunConfig:
     #    seed: seeds python, numpy, torch (lightning.seed_everything), the shuffle and the mirror coin flips;
     #    input_size: model input, px: an int (square) or [H, W]; batch_size: training batch; eval_batch_size:
     #    validation / test batch; num_workers: loader processes (0: in process; the cache makes loading cheap);
-    #    force_sigma_min_px: force blob sigma at least this many input px (0: REFERENCE's 5 source px);
+    #    force_sigma_min_px: force blob sigma at least this many input px (0: the 5 source px of
+    #    docs/conventions.md, "Force image");
     #    hflip: mirror augmentation of training pushes (image, box, point, azimuth, labels);
     #    held_out: a category whose pushes leave training and validation (test keeps them; None: all seen);
     #    depth: what the _depth models read, "sensor" (the dataset's depth) | "predicted" (a depth run's,

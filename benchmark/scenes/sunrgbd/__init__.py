@@ -1,6 +1,6 @@
 """SUN RGB-D as a scene source: the paper's real images, their annotated boxes and room layout, rebuilt.
 
-Reading (REFERENCE.md, "SUN RGB-D on disk", is binding):
+Reading (docs/conventions.md, "SUN RGB-D on disk", is binding):
 
 * A *scene folder* is a folder with an ``image/`` folder, or with ``intrinsics.txt`` and an
   ``annotation3Dfinal/`` folder, anywhere under the root (all sensors; the deeper ``xtion/sun3ddata`` ones too).
