@@ -25,8 +25,13 @@ sweep parents are not runs of a method. Then:
   pushes, the full-test numbers of the runs that held it out, its own test pushes when held out and when seen
   (the method's all-seen runs, ``test/exact_cat/<c>``), the drop, and the paper's number; then the average
   and the all-seen row.
+* **Events table** per dataset group: the main table's rows (floors and ceilings too) and their order, exact
+  (mean ± std over seeds) on each push subset the evaluator reports (``EVENT_SUBSETS``: scene-decided, free,
+  touched a wall, touched an object, fell, toppled, still; ``test/<subset>/exact``), the subset's test pushes in
+  the heading (``<subset>/n``).
 
-Writes ``leaderboard.md``, ``leaderboard.csv``, ``held_out.csv``, ``leaderboard.html`` and ``plots/*.png``
+Writes ``leaderboard.md``, ``leaderboard.csv``, ``held_out.csv``, ``events.md``, ``events.csv`` (the events
+tables alone; they are also a section of ``leaderboard.md`` and the page), ``leaderboard.html`` and ``plots/*.png``
 (bars with error bars; the relaxed-criteria curves of every method overlaid; the held-out bars), and logs them
 as artifacts of a run in the experiment ``forscene-bench-leaderboard``. ``check`` compares the tables with an
 expected-numbers file (columns ``dataset, method, held_out, metric, expected, tolerance``; percent and
@@ -59,6 +64,16 @@ NOT_METHOD = {"seed", "data", "verify", "threads", "num_workers", "default_scene
 # so which feature run / checkpoint it read is part of the seed, not of the method
 PER_SEED_INPUTS = {"model_kwargs.features_from", "model_kwargs.features_run", "model_kwargs.features_depth_from"}
 HELD_OUT_METRICS = ("full_exact", "full_exact_moving", "held_out_exact", "seen_exact", "drop")
+# the events table: exact on each push subset the evaluator reports (benchmark.eval.outcomes.push_subsets)
+EVENT_SUBSETS = ("scene_decided", "free", "event/touched_wall", "event/touched_object", "event/fell",
+                 "event/toppled", "event/still")
+EVENT_TITLES = {"scene_decided": "scene-decided", "free": "free", "event/touched_wall": "touched a wall",
+                "event/touched_object": "touched an object", "event/fell": "fell", "event/toppled": "toppled",
+                "event/still": "still"}
+EVENTS_NOTE = ("Exact (%, mean ± std over runs) on the test pushes of each subset (docs/dataset.md, \"Events\"): "
+               "scene-decided (the label differs from the same push on an empty floor) and free (the rest); touched "
+               "a wall, touched an object, fell, toppled (a push may be in several); still (the object did not "
+               "move). n: the subset's test pushes.")
 
 
 # ------------------------------------------------------------------------------------------- the runs
@@ -352,6 +367,7 @@ class Group:
     protocol: str = ""  # the networks' protocol (benchmark.train.protocol); "" when the group has no network
     primary: bool = True  # the dataset's first table (its reference protocol); False: another protocol's
     variants: object = None  # pandas DataFrame: ablations and probes, each against its registered method
+    events: object = None  # pandas DataFrame: the main table's rows, exact on each push subset (EVENT_SUBSETS)
 
     @property
     def name(self) -> str:
@@ -531,6 +547,7 @@ def build(records: list[Record], reference: dict, n_boot: int | None = None) -> 
             g = Group(identity, version, recs[0].source, members, protocol=protocol, primary=i == 0)
             g.zoo = zoo_table(main, reference, n_boot=n_boot)
             g.variants = variants_table([r for r in members if r.variant], main, n_boot=n_boot)
+            g.events = events_table(main, g.zoo)
             for label in sorted({r.label for r in main if r.held_out is not None}):
                 g.held_out[label] = held_out_table(main, label, reference)
             out.append(g)
@@ -571,6 +588,35 @@ def variants_table(variants: list[Record], main: list[Record], rng_seed: int = 0
         if t is not None:
             row["delta_to_base"], row["delta_to_base_low"], row["delta_to_base_high"] = (
                 100.0 * t["delta"], 100.0 * t["low"], 100.0 * t["high"])
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def events_table(records: list[Record], zoo):
+    """Exact accuracy per push subset (``EVENT_SUBSETS``), one row per row of the main table ``zoo`` and in its
+    order (all-seen runs): mean and std (%) over the runs of ``<subset>/exact`` and the subset's test pushes
+    (``<subset>/n``, the most common value among the runs). Empty when no run has a subset's metrics (a dataset
+    before format 3)."""
+    import pandas as pd
+
+    if zoo is None or zoo.empty:
+        return pd.DataFrame()
+    by_label: dict[str, list[Record]] = {}
+    for r in records:
+        if r.held_out is None:
+            by_label.setdefault(r.label, []).append(r)
+    present = [s for s in EVENT_SUBSETS if any(f"{s}/exact" in r.metrics for r in records)]
+    if not present:
+        return pd.DataFrame()
+    rows = []
+    for _, z in zoo.iterrows():
+        runs = by_label.get(z["method"], [])
+        row = {"method": z["method"], "kind": z["kind"], "runs": len(runs)}
+        for s in present:
+            counts = [int(r.metrics[f"{s}/n"]) for r in runs if not math.isnan(r.metrics.get(f"{s}/n", float("nan")))]
+            row[f"{s}/n"] = max(set(counts), key=lambda c: (counts.count(c), c)) if counts else float("nan")
+            row[f"{s}/exact_mean"], row[f"{s}/exact_std"] = mean_std(
+                [100.0 * r.metrics.get(f"{s}/exact", float("nan")) for r in runs])
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -671,6 +717,19 @@ def update_readme(path, block: str) -> Path:
         raise UserError(f"--readme {path}: no headline block (a line {HEADLINE_START!r} and, after it, "
                         f"{HEADLINE_END!r}) to replace")
     return write_text(path, text[:start] + block + text[end + len(HEADLINE_END):])
+
+
+def events_display(df):
+    """The events table as printed: one column per subset, its test pushes in the heading."""
+    import pandas as pd
+
+    subsets = [s for s in EVENT_SUBSETS if f"{s}/exact_mean" in df.columns]
+    counts = {s: df[f"{s}/n"].dropna() for s in subsets}
+    heads = {s: f"{EVENT_TITLES[s]} (n={int(counts[s].max()):,})" if len(counts[s]) else EVENT_TITLES[s]
+             for s in subsets}
+    return pd.DataFrame([{"method": r["method"], "kind": r["kind"], "runs": int(r["runs"]),
+                          **{heads[s]: fmt(r[f"{s}/exact_mean"], r[f"{s}/exact_std"]) for s in subsets}}
+                         for _, r in df.iterrows()])
 
 
 def variants_display(df):
@@ -806,7 +865,8 @@ def render_page(pages: list[dict], reference: dict, source: str) -> str:
 
 
 def write_outputs(groups: list[Group], out_dir, reference: dict, uri: str) -> list[Path]:
-    """leaderboard.md / .csv / .html, headline.md, held_out.csv and plots/*.png in ``out_dir``; the paths written."""
+    """leaderboard.md / .csv / .html, headline.md, held_out.csv, events.md / .csv and plots/*.png in ``out_dir``;
+    the paths written."""
     import pandas as pd
 
     from benchmark.data.format import FORMAT_VERSION
@@ -820,7 +880,8 @@ def write_outputs(groups: list[Group], out_dir, reference: dict, uri: str) -> li
            "(seeds); one table per dataset (content ID and format version) and protocol: numbers of two datasets "
            "are never mixed."), ""]
     pages = []
-    csv_rows, held_rows = [], []
+    csv_rows, held_rows, event_rows = [], [], []
+    events_md = ["# Exact accuracy per event", "", EVENTS_NOTE + " Every other column: `leaderboard.md`.", ""]
     deprecated_started = False
     for g in groups:
         page = {"name": g.name, "heading": _group_heading(g).replace("`", ""), "tables": [], "plots": [],
@@ -843,6 +904,17 @@ def write_outputs(groups: list[Group], out_dir, reference: dict, uri: str) -> li
             z.insert(2, "source", g.source)
             z.insert(3, "protocol", g.protocol)
             csv_rows.append(z)
+        if g.events is not None and not g.events.empty:
+            shown = events_display(g.events)
+            md += ["### Per event", "", EVENTS_NOTE, "", markdown_table(shown), ""]
+            events_md += [f"## {_group_heading(g)}", "", markdown_table(shown), ""]
+            page["tables"].append(_page_table(shown, "Per event", EVENTS_NOTE, classes=[
+                r["kind"] if r["kind"] in ("floor", "ceiling") else "" for _, r in g.events.iterrows()]))
+            e = g.events.copy()
+            for i, (k, v) in enumerate((("dataset_id", g.dataset_id), ("format_version", g.format_version),
+                                        ("source", g.source), ("protocol", g.protocol))):
+                e.insert(i, k, v)
+            event_rows.append(e)
         if g.variants is not None and not g.variants.empty:
             shown = variants_display(g.variants)
             note = "Runs that depart from a registered method's setting; never ranked with the table above."
@@ -870,6 +942,11 @@ def write_outputs(groups: list[Group], out_dir, reference: dict, uri: str) -> li
     held_csv = pd.concat(held_rows, ignore_index=True) if held_rows else pd.DataFrame()
     written.append(write_text(out_dir / "leaderboard.csv", zoo_csv.to_csv(index=False, float_format="%.4f")))
     written.append(write_text(out_dir / "held_out.csv", held_csv.to_csv(index=False, float_format="%.4f")))
+    if not event_rows:
+        events_md += ["No run with per-event metrics (format 3 datasets) in this store.", ""]
+    events_csv = pd.concat(event_rows, ignore_index=True) if event_rows else pd.DataFrame()
+    written.append(write_text(out_dir / "events.md", "\n".join(events_md)))
+    written.append(write_text(out_dir / "events.csv", events_csv.to_csv(index=False, float_format="%.4f")))
     return written
 
 

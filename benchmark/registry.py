@@ -148,6 +148,13 @@ def model_entry(name: str) -> ModelEntry:
     return _entry(name)
 
 
+def any_registered() -> bool:
+    """Whether this process has registered a model yet (its plugins imported, or one registered by hand); asks
+    nothing of the plugins (``benchmark.train.model_table`` lists the zoo without importing it while this is
+    False)."""
+    return bool(_REGISTRY)
+
+
 def list_models(kind: str | None = None) -> list[str]:
     """Registered model names, sorted; ``kind`` ("network" | "rule") keeps only that kind."""
     load_plugins()

@@ -29,7 +29,9 @@ from benchmark.train.protocol import SUBMITTED, Protocol
 
 RECOMMENDED_META = ("method", "authors", "contact", "package_version", "external_data", "tuned_on", "seeds",
                     "parameters", "hardware", "command", "url")
-NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]{0,63}$")
+NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]{0,63}")  # whole name (fullmatch: no trailing newline)
+META_VALUE_MAX = 500  # characters of one meta tag value (MLflow allows 8,000; a meta file is a description)
+META_TOTAL_MAX = 16_000  # characters of all meta values together
 
 
 def _flat(meta: dict, prefix: str = "") -> dict[str, str]:
@@ -59,14 +61,42 @@ def read_meta(path) -> dict:
     if not isinstance(meta, dict):
         raise UserError(f"--meta {path}: must be a YAML mapping of keys such as {', '.join(RECOMMENDED_META[:4])}, "
                         f"got {type(meta).__name__}")
+    _check_meta_size(meta, path)
     return meta
+
+
+def _check_meta_size(meta: dict, path) -> None:
+    """UserError naming the key when a meta value is longer than META_VALUE_MAX characters or spans lines,
+    or when all values together pass META_TOTAL_MAX (YAML aliases can expand a small file enormously)."""
+    from benchmark.errors import UserError
+
+    total = 0
+    stack = [("", meta)]
+    while stack:  # walk without building the flattened strings of an alias bomb
+        prefix, node = stack.pop()
+        for k, v in node.items():
+            key = f"{prefix}{k}"
+            if isinstance(v, dict):
+                stack.append((key + ".", v))
+                continue
+            items = v if isinstance(v, list) else [v]
+            size = sum(len(str(x)) if not isinstance(x, (list, dict)) else META_TOTAL_MAX + 1 for x in items)
+            total += size
+            if size > META_VALUE_MAX:
+                raise UserError(f"--meta {path}: {key!r} is longer than {META_VALUE_MAX} characters (a meta value is "
+                                "a short description; link longer text)")
+            if any("\n" in str(x) or "\r" in str(x) for x in items):
+                raise UserError(f"--meta {path}: {key!r} spans several lines; give one line")
+            if total > META_TOTAL_MAX:
+                raise UserError(f"--meta {path}: the values pass {META_TOTAL_MAX} characters in all (YAML aliases "
+                                "expand); keep the meta file short")
 
 
 def check_name(name: str) -> None:
     from benchmark.errors import UserError
     from benchmark.registry import list_models
 
-    if not NAME.match(name):
+    if not isinstance(name, str) or not NAME.fullmatch(name):
         raise UserError(f"--name {name!r}: 1-64 letters, digits, '_', '.', '+', '-', starting with a letter or digit")
     if name in list_models():
         raise UserError(f"--name {name!r} is a registered model of the zoo: choose another name for a submission")
@@ -78,10 +108,12 @@ def submit(data, predictions, name: str, *, meta_path=None, seed: int = 0, track
     from benchmark import __version__
     from benchmark.data.format import dataset_key, load_pushes, sha256_file
     from benchmark.eval.predictions import match_predictions, read_predictions, score_predictions, write_predictions
-    from benchmark.tracking import Tracker, git_commit, resolve_tracking_uri
+    from benchmark.tracking import Tracker, check_tracking_uri, git_commit, resolve_tracking_uri
     from benchmark.console import quiet_backends
 
     check_name(name)
+    uri = resolve_tracking_uri(tracking_uri, runs_dir)
+    check_tracking_uri(uri, runs_dir)  # scheme, driver, a live server: before the dataset is scored
     meta = read_meta(meta_path) if meta_path else {}
     data, predictions = Path(data), Path(predictions)
     scores = score_predictions(data, predictions, verify=verify)  # PredictionsError / DatasetError name the problem
@@ -90,7 +122,6 @@ def submit(data, predictions, name: str, *, meta_path=None, seed: int = 0, track
     manifest = load_manifest(data)
     file_sha = sha256_file(predictions)
     quiet_backends()
-    uri = resolve_tracking_uri(tracking_uri, runs_dir)
     if uri.startswith("sqlite:///"):
         Path(uri[len("sqlite:///"):]).parent.mkdir(parents=True, exist_ok=True)
     tracker = Tracker(uri)

@@ -138,7 +138,7 @@ def run_one(config: RunConfig, *, tracking_uri: str, runs_dir="runs", sweep_id: 
             parent_run_id: str | None = None, progress: bool = False) -> Outcome:
     """Run one configuration unless the store holds it finished; resume it when it holds it unfinished.
 
-    ``config.data`` must name the dataset folder (``train.run.ensure_dataset``). Returns an :class:`Outcome` (the
+    ``config.data`` must name the dataset folder (``train.prepare.ensure_dataset``). Returns an :class:`Outcome` (the
     run id and what happened); an exception of the run propagates after its run is tagged as the sweep's child."""
     from benchmark.data.format import dataset_key, load_manifest
     from benchmark.errors import CheckpointError

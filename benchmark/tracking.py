@@ -66,13 +66,47 @@ def _check_driver(uri: str, scheme: str) -> None:
                         f"{module!r} is not installed; {how}")
 
 
+DB_PORTS = {"postgresql": 5432, "mysql": 3306, "mssql": 1433}
+
+
+def _shown(uri: str) -> str:
+    """``uri`` without its user and password."""
+    if "@" not in uri or "://" not in uri:
+        return uri
+    scheme, rest = uri.split("://", 1)
+    return f"{scheme}://{rest.split('@', 1)[1]}"
+
+
+def _check_mlflow_server(uri: str, timeout: float) -> None:
+    """UserError unless the server at ``uri`` answers MLflow's health check (``GET /health``: 200) in time: a
+    web server that is not an MLflow tracking server answers 404 there."""
+    import urllib.error
+    import urllib.request
+
+    from benchmark.errors import UserError
+
+    url = uri.rstrip("/") + "/health"
+    try:
+        with urllib.request.urlopen(url, timeout=timeout) as response:
+            status = response.status
+    except urllib.error.HTTPError as e:
+        status = e.code
+    except (OSError, ValueError) as e:  # a refused or timed-out request, a malformed URL
+        raise UserError(f"tracking URI {uri!r}: GET {url} failed ({getattr(e, 'reason', None) or e}); is it an "
+                        "MLflow tracking server (`mlflow server`)?") from None
+    if status != 200:
+        raise UserError(f"tracking URI {uri!r}: the server answers but is not an MLflow tracking server "
+                        f"(GET {url}: HTTP {status}); pass the URL `mlflow server` prints")
+
+
 def check_tracking_uri(uri: str, runs_dir: str | os.PathLike = DEFAULT_RUNS_DIR, timeout: float = 5.0) -> None:
     """Before any run, folder or download: a UserError naming the tracking URI if MLflow cannot use it.
 
     * the scheme is one MLflow stores runs in: ``sqlite`` (and the other SQLAlchemy databases), ``file`` or a
       plain folder, ``http(s)``, ``databricks``;
     * a SQLite database or file store lies in a folder that is (or can be made) writable; so does ``runs_dir``;
-    * a tracking server answers a TCP connection within ``timeout`` seconds (MLflow itself retries for minutes).
+    * a tracking server answers a TCP connection and MLflow's health check within ``timeout`` seconds (MLflow
+      itself retries for minutes); a database server answers a TCP connection in that time;
     Nothing is created: folders are probed with a temporary file that is removed (``files.atomic``)."""
     import socket
     from urllib.parse import urlparse
@@ -93,7 +127,14 @@ def check_tracking_uri(uri: str, runs_dir: str | os.PathLike = DEFAULT_RUNS_DIR,
             raise UserError(f"tracking URI {uri!r}: {db} is a folder, not a database file")
         check_output_folder(db.parent, f"tracking URI {uri!r}: folder")
     elif scheme.split("+", 1)[0] in DB_SCHEMES or scheme == "databricks":
-        _check_driver(uri, scheme)  # a database server or Databricks: MLflow reports its own connection errors
+        _check_driver(uri, scheme)
+        if parsed.hostname and scheme != "databricks":  # a database server over TCP (not a local socket)
+            port = parsed.port or DB_PORTS.get(scheme.split("+", 1)[0])
+            try:
+                socket.create_connection((parsed.hostname, port), timeout=timeout).close()
+            except OSError as e:
+                raise UserError(f"tracking URI {_shown(uri)!r}: no database server answers at {parsed.hostname}:"
+                                f"{port} ({e.strerror or e}); start it or pass another --tracking-uri") from None
     elif scheme in ("", "file"):
         check_output_folder(Path(parsed.path if scheme else uri), f"tracking URI {uri!r}: folder")
     elif scheme in SERVER_SCHEMES:
@@ -105,6 +146,7 @@ def check_tracking_uri(uri: str, runs_dir: str | os.PathLike = DEFAULT_RUNS_DIR,
         except OSError as e:
             raise UserError(f"tracking URI {uri!r}: no tracking server answers at {host}:{port} "
                             f"({e.strerror or e}); start it or pass another --tracking-uri") from None
+        _check_mlflow_server(uri, timeout)
     else:
         raise UserError(f"tracking URI {uri!r}: unknown scheme {parsed.scheme!r}; use sqlite:///PATH/mlflow.db, "
                         "a folder, http(s)://HOST:PORT or databricks")

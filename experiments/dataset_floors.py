@@ -63,7 +63,7 @@ def main(argv=None) -> int:
     if not args.skip_runs:
         for _, model, sets in ROWS:
             cmd = [exe, "run", "--model", model, "--data", args.data, "--runs-dir", str(runs_dir), "--seed", "0",
-                   "--no-progress", *[x for s in sets for x in ("--set", s)]]
+                   "--quiet", *[x for s in sets for x in ("--set", s)]]
             print("$", " ".join(cmd), file=sys.stderr, flush=True)
             subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
     lines = ["| row | " + " | ".join(COLUMNS) + " |", "|---|" + "---|" * len(COLUMNS)]

@@ -22,14 +22,16 @@ from pathlib import Path
 
 NETWORKS = ("alexnet_depth", "resnet_depth", "alexnet", "resnet", "cropforce_depth", "cropforce",
             "regression_alexnet", "regression_resnet")
+NEIGHBOURS = ("nearest_neighbour_alexnet", "nearest_neighbour_resnet")  # read the same seed's alexnet / resnet
 PROBES = [("alexnet_depth", 0, ("force_warmup_steps=0",)), ("resnet_depth", 0, ("force_warmup_steps=0",))]
 
 
 def plan() -> list[tuple[str, int, tuple[str, ...]]]:
-    """(model, seed, --set values) in run order: seed 0 of every network and the protocol probes, then seeds 1, 2."""
-    out = [(m, 0, ()) for m in NETWORKS[:5]] + PROBES + [(m, 0, ()) for m in NETWORKS[5:]]
+    """(model, seed, --set values) in run order: seed 0 of every network and the protocol probes, then seeds 1, 2
+    (each seed's nearest neighbours after the CNN-RNNs whose features they read)."""
+    out = [(m, 0, ()) for m in NETWORKS[:5]] + PROBES + [(m, 0, ()) for m in NETWORKS[5:] + NEIGHBOURS]
     for seed in (1, 2):
-        out += [(m, seed, ()) for m in NETWORKS]
+        out += [(m, seed, ()) for m in NETWORKS + NEIGHBOURS]
     return out
 
 
@@ -73,7 +75,7 @@ def main() -> int:
             print(f"[reference_runs] {model} seed {seed} {' '.join(sets)}: finished already", flush=True)
             continue
         cmd = ["forscene-bench", "run", "--model", model, "--seed", str(seed), "--data", args.data,
-               "--runs-dir", args.runs_dir, "--no-progress", *[x for s in sets for x in ("--set", s)]]
+               "--runs-dir", args.runs_dir, "--quiet", *[x for s in sets for x in ("--set", s)]]
         print(f"[reference_runs] {time.strftime('%H:%M:%S')} {' '.join(cmd)}", flush=True)
         t0 = time.perf_counter()
         rc = subprocess.call(cmd)

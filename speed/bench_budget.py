@@ -1,7 +1,7 @@
 """The quick profile's time budget: one `forscene-bench run` per model, alone, timed as a new user meets it.
 
 Each model runs in a fresh runs folder (a new MLflow store and no cached force warm-up, so the warm-up is
-computed and counted), as ``forscene-bench run --model M --seed S --runs-dir TMP --data DIR --no-progress``
+computed and counted), as ``forscene-bench run --model M --seed S --runs-dir TMP --data DIR --quiet``
 in a subprocess, one after the other. The dataset is built beforehand and not counted (the issue's budget:
 "in at most 10 minutes of training per run on 2 CPU cores, the dataset build not counted").
 
@@ -54,7 +54,7 @@ def timed_run(model: str, seed: int, data: Path, threads: int, sets=()) -> dict:
     exe = Path(sys.executable).with_name("forscene-bench")
     with tempfile.TemporaryDirectory(prefix=f"budget-{model}-") as runs:
         cmd = [str(exe) if exe.exists() else "forscene-bench", "run", "--model", model, "--seed", str(seed),
-               "--data", str(data), "--runs-dir", runs, "--no-progress", "--set", f"threads={threads}",
+               "--data", str(data), "--runs-dir", runs, "--quiet", "--set", f"threads={threads}",
                *[arg for kv in sets for arg in ("--set", kv)]]
         t0 = time.perf_counter()
         proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)

@@ -126,3 +126,80 @@ def test_build_refuses_fewer_scenes_than_splits(tmp_path, capsys, scenes):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and f"--scenes {scenes}" in err[0] and "3 scenes or more" in err[0]
     assert not out.exists()
+
+
+# ------------------------------------------------------------------------- simulate --data DIR --push ID
+
+STOP = 17  # the label of a step without motion (docs/dataset.md)
+
+
+def _simulate_stored(capsys, data, push_id, *extra):
+    code = main(["simulate", "--data", str(data), "--push", push_id, *extra])
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+def _stored_rows(data):
+    """A few pushes of every split, moving and not, as the build wrote them (read with pandas, not the suite)."""
+    import pandas as pd
+
+    table = pd.read_parquet(data / "pushes.parquet")
+    picks = [group.sort_values("seq_len").iloc[[0, -1]] for _, group in table.groupby("split")]
+    picks.append(table[table["touched_object"] | table["touched_wall"]].head(2))  # the scene decided them
+    return pd.concat(picks).drop_duplicates("push_id")
+
+
+def test_a_stored_push_re_simulates_to_its_stored_label(tiny_dataset, capsys):
+    rows = _stored_rows(tiny_dataset)
+    assert rows["seq_len"].max() > 1 and rows["seq_len"].min() == 1 and len(rows) >= 6
+    for _, row in rows.iterrows():
+        code, out, err = _simulate_stored(capsys, tiny_dataset, row["push_id"])
+        assert code == 0, err
+        result = json.loads(out)
+        stored = [int(row[f"label_{t}"]) for t in range(6)]
+        assert result["push_id"] == row["push_id"] and result["scene"] == row["scene_id"]
+        assert result["labels"] == stored and result["stored_labels"] == stored and result["agrees"] is True
+        assert result["ticks"] == result["stored_ticks"] == int(row["ticks"])
+        events = result["events"]
+        assert (events["moved"], events["touched_wall"], events["fell"], events["toppled"]) == \
+            (bool(row["moved"]), bool(row["touched_wall"]), bool(row["fell"]), bool(row["toppled"]))
+        assert ",".join(map(str, events["touched_objects"])) == row["touched_objects"]
+        assert result["free_space_labels"] == [int(row[f"free_label_{t}"]) for t in range(6)]
+
+
+def test_a_stored_push_is_re_simulated_with_the_physics_of_its_manifest(tiny_dataset, tmp_path, capsys):
+    """A copy whose manifest says every box weighs 1000 kg: the stored impulses (at most 3.6 N s) then move nothing
+    faster than 3.6 mm/s, under the 5 cm/s stop speed, so the re-run stops at once and disagrees with the label."""
+    import shutil
+
+    row = _stored_rows(tiny_dataset).sort_values("seq_len").iloc[-1]
+    copy = tmp_path / "heavy"
+    (copy / "scenes" / row["scene_id"]).mkdir(parents=True)
+    shutil.copy2(tiny_dataset / "pushes.parquet", copy / "pushes.parquet")
+    shutil.copy2(tiny_dataset / "scenes" / row["scene_id"] / "scene.json", copy / "scenes" / row["scene_id"])
+    manifest = json.loads((tiny_dataset / "manifest.json").read_text())
+    manifest["build"]["physics"]["mass"] = 1000.0
+    (copy / "manifest.json").write_text(json.dumps(manifest))
+    code, out, err = _simulate_stored(capsys, copy, row["push_id"])
+    assert code == 0, err
+    result = json.loads(out)
+    assert result["labels"] == [STOP] * 6 and result["agrees"] is False
+    assert result["stored_labels"] == [int(row[f"label_{t}"]) for t in range(6)] != [STOP] * 6
+
+
+def test_an_unknown_push_id_is_named_with_its_dataset(tiny_dataset, capsys):
+    code, out, err = _simulate_stored(capsys, tiny_dataset, "proc-999999/1/0/1")
+    assert code == 2 and out == ""
+    assert len(err.strip().splitlines()) == 1 and "'proc-999999/1/0/1'" in err and str(tiny_dataset) in err
+
+
+@pytest.mark.parametrize("argv, names", [
+    (["--data", "D"], ["--push"]),
+    (["--push", "p/1/0/1"], ["--data"]),
+    (["--data", "D", "--push", "p/1/0/1", "--scene", "s.json", "--object", "3"], ["--data", "--scene", "--object"]),
+    (["--scene", "s.json", "--object", "3"], ["--point", "--force", "--data"]),
+])
+def test_simulate_takes_one_form_or_the_other(argv, names, capsys):
+    assert main(["simulate", *argv]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and all(n in err[0] for n in names), err

@@ -43,3 +43,43 @@ def test_every_example_parses(command):
 def test_sweep_options_count_before_or_after_the_sub_command(argv):
     args = build_parser().parse_args(argv)
     assert (args.data, args.runs_dir, args.seeds, args.profile) == ("D", "R", "0,1,2", "quick")
+
+
+PROGRESS_COMMANDS = ["data build", "run", "sweep", "sweep grid", "sweep held-out", "depth train"]  # they show progress
+WAS_NO_PROGRESS = ["run", "sweep", "sweep grid", "sweep held-out", "depth train"]  # had --no-progress before --quiet
+REQUIRED = {"sweep held-out": ["--model", "alexnet"]}
+
+
+def _leaf(command: str) -> argparse.ArgumentParser:
+    from benchmark.cli.app import _find
+
+    return _find(build_parser(), command.split())
+
+
+@pytest.mark.parametrize("command", PROGRESS_COMMANDS)
+def test_quiet_is_the_one_name_for_no_progress(command):
+    help_text = _leaf(command).format_help()
+    assert "--quiet" in help_text and "no-progress" not in help_text  # the old name is not advertised
+    parse = build_parser().parse_args
+    assert parse([*command.split(), *REQUIRED.get(command, []), "--quiet"]).quiet is True
+    assert parse([*command.split(), *REQUIRED.get(command, [])]).quiet is False
+
+
+@pytest.mark.parametrize("command", WAS_NO_PROGRESS)
+def test_no_progress_still_works_where_scripts_used_it(command):
+    args = build_parser().parse_args([*command.split(), *REQUIRED.get(command, []), "--no-progress"])
+    assert args.quiet is True and not hasattr(args, "no_progress")
+
+
+def test_quiet_given_before_a_sweep_sub_command_is_kept():
+    assert build_parser().parse_args(["sweep", "--quiet", "grid", "--models", "alexnet"]).quiet is True
+
+
+def test_every_command_that_drives_progress_takes_quiet():
+    """A command whose function hands a ``progress`` switch to the library has ``--quiet``."""
+    import inspect
+
+    for p in _every_parser(build_parser()):
+        func = p.get_default("func")
+        if func is not None and "progress=" in inspect.getsource(func):
+            assert "quiet" in {a.dest for a in p._actions}, p.prog

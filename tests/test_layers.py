@@ -24,7 +24,7 @@ STAGES = [
          "benchmark.eval.figures", "benchmark.eval.show")),
     (7, ("benchmark.registry", "benchmark.eval.rules", "benchmark.eval.predictions", "baselines.cnn_rnn",
          "baselines.towers", "baselines.regression", "baselines.rules", "baselines.physics_oracle",
-         "baselines.feedback_net")),
+         "baselines.feedback_net", "baselines.scene_features")),
     # training: the run config, the recipe, the run; the depth estimator (a network trained on the dataset's images,
     # whose predictions a run hands down to its data module); the nearest neighbour, a rule that reads a trained
     # network's features
@@ -87,9 +87,10 @@ def graph():
 
 
 def test_the_reader_sees_function_level_imports(graph):
-    # run.py imports the data module inside a function; the graph must hold that edge
+    # prepare.py imports the data build inside ensure_dataset (only a missing default dataset needs it); the
+    # graph must hold that edge as it holds run.py's top-level ones
+    assert "benchmark.data.build" in graph["benchmark.train.prepare"]
     assert "benchmark.inputs.datamodule" in graph["benchmark.train.run"]
-    assert "benchmark.data.build" in graph["benchmark.train.run"]  # ensure_dataset
 
 
 def test_no_import_circle(graph):

@@ -259,6 +259,7 @@ def test_the_committed_leaderboard_is_generated_from_the_committed_records(tmp_p
     assert (tmp_path / "headline.md").read_text() == (committed / "headline.md").read_text()
     pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "leaderboard.csv"), pd.read_csv(committed / "leaderboard.csv"))
     assert (tmp_path / "leaderboard.md").read_text() == (committed / "leaderboard.md").read_text()
+    assert (tmp_path / "events.md").read_text() == (committed / "events.md").read_text()
     assert sorted(p.name for p in (tmp_path / "plots").iterdir()) == sorted(p.name for p in (committed / "plots").iterdir())
 
 
@@ -325,3 +326,50 @@ def test_check_is_read_before_any_output_is_written(tmp_path):
     rc, _ = run_cli(["leaderboard", "--records", str(REPO / "leaderboards" / "results"), "--out", str(out),
                      "--check", str(tmp_path / "expected.csv")])
     assert rc == 2 and not out.exists()
+
+
+def test_the_events_table_gives_each_subset_per_method_mean_and_std(tmp_path):
+    """Records with known per-event metrics: one row per main-table row (floor and ceiling included, in its order),
+    exact per subset as mean ± std over seeds, the subset's test pushes in the heading; written as events.md /
+    .csv and as a section of leaderboard.md and the page."""
+    from benchmark.leaderboard import Record, build, write_outputs
+
+    def rec(model, kind, seed, exact, events):
+        path = tmp_path / f"{model}-{seed}.parquet"
+        df = pd.DataFrame({"push_id": [f"p{i}" for i in range(10)], "category": "chair"})
+        for t in range(6):
+            df[f"label_{t}"] = STOP
+            df[f"pred_{t}"] = [STOP if i < 10 * exact else 3 for i in range(10)] if t == 0 else STOP
+        df.to_parquet(path, index=False)
+        metrics = {"exact": exact, "n": 10}
+        for subset, (n, value) in events.items():
+            metrics[f"{subset}/n"], metrics[f"{subset}/exact"] = n, value
+        return Record(run_id=f"{model}-{seed}", model=model, seed=str(seed), dataset_id="e" * 64,
+                      format_version="forscene-dataset/3", source="procedural", kind=kind, key=("rule", model),
+                      label=model, held_out=None, metrics=metrics, held_metrics={}, params={}, start_time=1,
+                      artifact_uri="", predictions=str(path), protocol="rule")
+
+    records = [rec("a_floor", "floor", 0, 0.4, {"event/fell": (3, 0.0), "event/touched_wall": (4, 0.25)}),
+               rec("b_ceiling", "ceiling", 0, 0.9, {"event/fell": (3, 2 / 3), "event/touched_wall": (4, 1.0)}),
+               rec("c_method", "baseline", 0, 0.6, {"event/fell": (3, 1 / 3), "event/touched_wall": (4, 0.5)}),
+               rec("c_method", "baseline", 1, 0.5, {"event/fell": (3, 0.0), "event/touched_wall": (4, 0.75)})]
+    [g] = build(records, {}, n_boot=100)
+    assert list(g.events["method"]) == list(g.zoo["method"]) == ["b_ceiling", "c_method", "a_floor"]
+    ev = g.events.set_index("method")
+    assert set(c.split("/exact")[0] for c in ev.columns if "/exact" in c) == {"event/fell", "event/touched_wall"}
+    assert ev.loc["c_method", "event/fell/exact_mean"] == pytest.approx(100 / 6)
+    assert ev.loc["c_method", "event/fell/exact_std"] == pytest.approx(np.std([100 / 3, 0.0], ddof=1))
+    assert ev.loc["c_method", "event/touched_wall/exact_mean"] == pytest.approx(62.5)
+    assert ev.loc["a_floor", "event/touched_wall/n"] == 4 and ev.loc["c_method", "runs"] == 2
+
+    write_outputs([g], tmp_path / "lb", {}, "sqlite:///x.db")
+    md = (tmp_path / "lb" / "events.md").read_text()
+    assert "| method | kind | runs | touched a wall (n=4) | fell (n=3) |" in md
+    assert "| `b_ceiling` | ceiling | 1 | 100.0 | 66.7 |" in md
+    assert "| `c_method` | baseline | 2 | 62.5 ± 17.7 | 16.7 ± 23.6 |" in md
+    assert "| `a_floor` | floor | 1 | 25.0 | 0.0 |" in md
+    csv = pd.read_csv(tmp_path / "lb" / "events.csv").set_index("method")
+    assert csv.loc["c_method", "event/fell/exact_mean"] == pytest.approx(100 / 6, abs=1e-4)
+    assert csv.loc["a_floor", "dataset_id"] == "e" * 64
+    assert "### Per event" in (tmp_path / "lb" / "leaderboard.md").read_text()
+    assert "<h3>Per event</h3>" in (tmp_path / "lb" / "leaderboard.html").read_text()

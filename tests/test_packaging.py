@@ -49,6 +49,11 @@ def test_the_run_profiles_are_package_data(build_py):
     assert {"benchmark/profiles/quick.yaml", "benchmark/profiles/paper.yaml"} <= shipped_data(build_py)
 
 
+def test_the_zoo_table_is_package_data(build_py):
+    """benchmark/train/model_table.json, what ``forscene-bench models`` reads, is declared package data."""
+    assert "benchmark/train/model_table.json" in shipped_data(build_py)
+
+
 def test_every_package_folder_is_declared(build_py):
     """Each folder of benchmark/ and baselines/ with an __init__.py is a declared package (a wheel has it)."""
     folders = {".".join(p.parent.relative_to(REPO).parts) for top in ("benchmark", "baselines")

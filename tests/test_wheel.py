@@ -67,6 +67,9 @@ def test_installed_wheel_is_what_runs_outside_the_checkout(installed, tmp_path):
     r = outside(installed, tmp_path, installed["script"], "models")
     assert r.returncode == 0, r.stderr
     assert "resnet_depth" in r.stdout and "alexnet" in r.stdout
+    code = "import sys; from benchmark.cli import main; main(['models']); print('torch' in sys.modules)"
+    r = outside(installed, tmp_path, sys.executable, "-c", code)  # the wheel's zoo table answers, as a checkout's
+    assert r.returncode == 0 and r.stdout.split()[-1] == "False", r.stderr
 
 
 def test_installed_wheel_runs_a_tiny_training(installed, tmp_path, tiny_dataset):

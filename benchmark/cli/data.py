@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import json
 
-from benchmark.cli.args import parse_vector
+from benchmark.cli.args import add_quiet, parse_vector
 from benchmark.errors import UserError
 
 
@@ -101,27 +101,64 @@ def cmd_data_show(args) -> int:
     return 0
 
 
-def cmd_simulate(args) -> int:
+HAND_OPTIONS = ("scene", "object", "point", "force", "level")  # simulate: a push given by hand
+STORED_OPTIONS = ("data", "push")  # simulate: a push of a dataset
+
+
+def _simulate_form(args) -> str:
+    """``"push"`` (a stored push: --data and --push) or ``"hand"`` (--scene, --object, --point, --force); a
+    one-line UserError when an option is missing or the two forms are mixed."""
+    hand = [f"--{k}" for k in HAND_OPTIONS if getattr(args, k) is not None]
+    stored = [f"--{k}" for k in STORED_OPTIONS if getattr(args, k) is not None]
+    if stored and hand:
+        raise UserError(f"simulate: the stored-push form ({' '.join(stored)}) takes the scene, object, point and "
+                        f"force from the dataset: drop {', '.join(hand)}")
+    if stored:
+        if args.push is None:
+            raise UserError(f"simulate --data {args.data}: name the push to re-run with --push ID (a push_id of the "
+                            "dataset's push table)")
+        if args.data is None:
+            raise UserError(f"simulate --push {args.push}: name its dataset folder with --data DIR")
+        return "push"
+    missing = [f"--{k}" for k in HAND_OPTIONS[:4] if getattr(args, k) is None]
+    if missing:
+        raise UserError(f"simulate: missing {', '.join(missing)}: give --scene, --object, --point and --force (a push "
+                        "by hand) or --data DIR --push ID (a push of a dataset)")
+    return "hand"
+
+
+def _stored_push(data, push_id: str):
+    """(manifest, its row of the push table, scene) of push ``push_id`` of the dataset folder ``data``;
+    UserError naming the id and the dataset when it has no such push."""
+    from pathlib import Path
+
+    from benchmark.data.format import load_manifest, load_pushes
+    from benchmark.scenes.model import load_scene
+
+    manifest = load_manifest(data)
+    table = load_pushes(data)
+    rows = table[table["push_id"] == push_id]
+    if rows.empty:
+        example = f", e.g. {table['push_id'].iloc[0]!r}" if len(table) else ""
+        raise UserError(f"--push {push_id!r}: no such push in dataset {data} ({len(table)} pushes{example})")
+    row = rows.iloc[0]
+    return manifest, row, load_scene(Path(data) / "scenes" / row["scene_id"] / "scene.json")
+
+
+def simulate_push(scene, object_id: int, point, impulse, config, samples: int = 0) -> dict:
+    """Push one object of ``scene`` with ``config``'s physics and quantiser: the trajectory's samples, the
+    label, the events, the free-space label and, with ``samples``, the outcome distribution under
+    ``config.outcomes.noise`` (draws seeded by ``config.seed``), as a JSON-ready dict."""
     import numpy as np
 
-    from benchmark.data.build import BuildConfig, OutcomeConfig, outcome_distribution
+    from benchmark.data.build import outcome_distribution
     from benchmark.data.build import trajectory_label as label_of
     from benchmark.labels.directions import describe
     from benchmark.sim.physics import Simulator, free_space_scene
-    from benchmark.scenes.model import load_scene
 
-    scene = load_scene(args.scene)
-    obj = scene.object(args.object)
-    point = parse_vector(args.point, 3, "--point")
-    force = parse_vector(args.force, 3, "--force")
-    if args.level < 1:
-        raise UserError(f"--level: must be a positive integer, got {args.level}")
-    if args.samples < 0:
-        raise UserError(f"--samples: must be a non-negative integer, got {args.samples}")
-    if args.seed < 0:
-        raise UserError(f"--seed: must be a non-negative integer, got {args.seed}")
-    impulse = np.asarray(force) * args.level
-    config = BuildConfig(seed=args.seed)
+    obj = scene.object(object_id)
+    impulse = np.asarray(impulse, float)
+    point = [float(x) for x in point]
     labels_cfg = config.labels
     with Simulator(scene, config.physics) as sim:
         traj = sim.push(obj.id, point, impulse, events=True)
@@ -147,21 +184,73 @@ def cmd_simulate(args) -> int:
             free_labels = label_of(alone.push(obj.id, np.asarray(point) + offset, impulse), config)
         result["free_space_labels"] = free_labels.tolist()
         result["scene_decided"] = bool((free_labels != labels).any())
-    if args.samples:
+    if samples:
         from dataclasses import replace
 
-        config = replace(config, outcomes=replace(OutcomeConfig(), samples=args.samples))
-        rng = np.random.default_rng(np.random.SeedSequence([args.seed, 1]))
+        config = replace(config, outcomes=replace(config.outcomes, samples=samples))
+        rng = np.random.default_rng(np.random.SeedSequence([config.seed, 1]))
         dist = outcome_distribution(scene, [(obj.id, np.asarray(point, float), impulse)], rng, config)[0]
-        result["outcomes"] = {"samples": args.samples, "noise": config.outcomes.noise.to_dict(), "seed": args.seed,
-                              "sequences": [{"labels": list(k), "names": describe(np.array(k)), "share": n / args.samples}
+        result["outcomes"] = {"samples": samples, "noise": config.outcomes.noise.to_dict(), "seed": config.seed,
+                              "sequences": [{"labels": list(k), "names": describe(np.array(k)), "share": n / samples}
                                             for k, n in sorted(dist.items(), key=lambda kv: (-kv[1], kv[0]))]}
+    return result
+
+
+def _beside_stored(result: dict, row, data, manifest) -> dict:
+    """``result`` of a re-simulated stored push with the stored label beside the new one and whether they agree."""
+    from benchmark.data.format import LABEL_COLUMNS
+    from benchmark.labels.directions import describe
+
+    stored = [int(row[c]) for c in LABEL_COLUMNS]
+    out = {"dataset": str(data), "dataset_id": manifest.get("dataset_id"), "push_id": row["push_id"]}
+    for key, value in result.items():
+        out[key] = value
+        if key == "names":
+            out.update(stored_labels=stored, stored_names=describe(stored), agrees=result["labels"] == stored,
+                       stored_ticks=int(row["ticks"]))
+    return out
+
+
+def cmd_simulate(args) -> int:
+    import sys
+    from dataclasses import replace
+
+    from benchmark.data.build import BuildConfig, build_config_of
+
+    if args.samples < 0:
+        raise UserError(f"--samples: must be a non-negative integer, got {args.samples}")
+    if args.seed < 0:
+        raise UserError(f"--seed: must be a non-negative integer, got {args.seed}")
+    if _simulate_form(args) == "push":
+        from benchmark.data.format import check_simulator
+
+        manifest, row, scene = _stored_push(args.data, args.push)
+        warning = check_simulator(manifest, args.data)  # another pybullet may not reproduce the stored label
+        if warning:
+            print(f"WARNING: {warning}", file=sys.stderr, flush=True)
+        config = replace(build_config_of(manifest, f"{args.data}/manifest.json"), seed=args.seed)
+        result = simulate_push(scene, int(row["object_id"]), row[["impact_x", "impact_y", "impact_z"]].tolist(),
+                               row[["force_x", "force_y", "force_z"]].to_numpy(float), config, args.samples)
+        result, where = _beside_stored(result, row, args.data, manifest), f"{args.data}: push {args.push}"
+    else:
+        from benchmark.scenes.model import load_scene
+
+        scene = load_scene(args.scene)
+        scene.object(args.object)  # a SceneError naming the known ids before the options are read
+        point = parse_vector(args.point, 3, "--point")
+        force = parse_vector(args.force, 3, "--force")
+        level = 1 if args.level is None else args.level
+        if level < 1:
+            raise UserError(f"--level: must be a positive integer, got {level}")
+        impulse = [f * level for f in force]
+        result = simulate_push(scene, args.object, point, impulse, BuildConfig(seed=args.seed), args.samples)
+        where = f"{args.scene}: object {args.object}"
     try:
         text = json.dumps(result, indent=1, allow_nan=False)  # valid JSON or an error, never NaN
     except ValueError:
         from benchmark.errors import PhysicsError
 
-        raise PhysicsError(f"{args.scene}: object {obj.id}: the result holds a non-finite number") from None
+        raise PhysicsError(f"{where}: the result holds a non-finite number") from None
     print(text)
     return 0
 
@@ -190,7 +279,7 @@ def add_parsers(sub) -> None:
                    help="how the tables are encoded (changes the checksum, never the dataset ID; default snappy)")
     b.add_argument("--png-compression", type=int, default=3, metavar="0-9",
                    help="zlib level of the PNGs (changes the checksum, never the dataset ID; default 3)")
-    b.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_quiet(b)
     b.set_defaults(func=cmd_data_build)
     i = dsub.add_parser("info", help="counts and histograms of a dataset")
     i.add_argument("dir", help="the dataset folder (e.g. data/forscene-procedural)")
@@ -209,15 +298,22 @@ def add_parsers(sub) -> None:
 
     cli_sunrgbd.add_parsers(dsub)
 
-    sim = sub.add_parser("simulate", help="push one object of a scene JSON and print the motion",
-                         description="Push one object of a scene JSON with the dataset's physics and print, as JSON, "
-                                     "the trajectory's samples, the label, the events, the free-space label and, "
-                                     "with --samples K, the outcome distribution under the perception-limit noise.")
-    sim.add_argument("--scene", required=True, help="a scene JSON (a dataset's scenes/<id>/scene.json)")
-    sim.add_argument("--object", required=True, type=int, help="the id of the object to push")
-    sim.add_argument("--point", required=True, help="X,Y,Z impact point, world metres")
-    sim.add_argument("--force", required=True, help="FX,FY,FZ impulse, N s (multiplied by --level)")
-    sim.add_argument("--level", type=int, default=1, help="magnitude level: the impulse is multiplied by it (default 1)")
+    sim = sub.add_parser("simulate", help="push an object of a scene JSON, or re-run a dataset's push; print the motion",
+                         description="Push one object of a scene JSON with the default physics (--scene, --object, "
+                                     "--point, --force), or re-run a stored push of a dataset with the physics its "
+                                     "manifest records (--data, --push: the stored label is printed beside the new "
+                                     "one, with whether they agree), and print, as JSON, the trajectory's samples, the "
+                                     "label, the events, the free-space label and, with --samples K, the outcome "
+                                     "distribution under the perception-limit noise.")
+    sim.add_argument("--scene", default=None, help="a scene JSON (a dataset's scenes/<id>/scene.json)")
+    sim.add_argument("--object", default=None, type=int, help="the id of the object to push")
+    sim.add_argument("--point", default=None, help="X,Y,Z impact point, world metres")
+    sim.add_argument("--force", default=None, help="FX,FY,FZ impulse, N s (multiplied by --level)")
+    sim.add_argument("--level", type=int, default=None,
+                     help="magnitude level: the impulse is multiplied by it (default 1)")
+    sim.add_argument("--data", default=None, metavar="DIR", help="a dataset folder whose push --push re-runs")
+    sim.add_argument("--push", default=None, metavar="ID",
+                     help="the push_id of the push to re-run (<scene_id>/<object_id>/<point_index>/<level>)")
     sim.add_argument("--samples", type=int, default=0, metavar="K",
                      help="also re-simulate K times under the perception-limit noise and print the outcome "
                           "distribution (default 0: none)")

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 
 def add_parsers(sub) -> None:
+    from benchmark.cli.args import add_quiet
+
     d = sub.add_parser("depth", help="the monocular depth network the _depth models read with depth=predicted",
                        description="Depth estimated from the single RGB image, as the paper's '+ Depth' rows use it.")
     kinds = d.add_subparsers(dest="depth_command", required=True, metavar="{train}")
@@ -30,7 +32,7 @@ def add_parsers(sub) -> None:
     t.add_argument("--runs-dir", default="runs", help="folder of run files and the default MLflow store (default: runs)")
     t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a depth config key (YAML value), e.g. --set si_lambda=1.0 --set batch_size=8")
-    t.add_argument("--no-progress", action="store_true", help="no progress lines")
+    add_quiet(t, was_no_progress=True)
     t.add_argument("--no-verify", action="store_true", help="skip checking the dataset's files against its checksum")
     t.set_defaults(func=cmd_depth_train)
 
@@ -42,7 +44,7 @@ def cmd_depth_train(args) -> int:
     config = resolve_depth_config(args.profile, {"seed": args.seed, "max_steps": args.max_steps,
                                                  "pretrained": args.pretrained, "data": args.data,
                                                  "verify": False if args.no_verify else None}, args.set)
-    result = train_depth(config, tracking_uri=args.tracking_uri, runs_dir=args.runs_dir, progress=not args.no_progress)
+    result = train_depth(config, tracking_uri=args.tracking_uri, runs_dir=args.runs_dir, progress=not args.quiet)
     keys = ("abs_rel", "sq_rel", "rmse", "rmse_log", "delta_1", "delta_2", "delta_3")
     print(f"{'':16s}" + "".join(f"{k:>10s}" for k in keys))
     for name, m in (("depth network", result.metrics), ("median floor", result.floor)):

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 
+from benchmark.cli.args import add_quiet
 from benchmark.errors import UserError
 
 EXIT_FAILED = 1  # a sweep run failed, or --check found a regression
@@ -33,7 +34,7 @@ def _common(p, models: bool, inherit: bool = False) -> None:
                    help="a config override for every run of the sweep (as `run --set`)")
     p.add_argument("--tracking-uri", default=d(None), help="MLflow store (default: $MLFLOW_TRACKING_URI or sqlite:///runs/mlflow.db)")
     p.add_argument("--runs-dir", default=d("runs"), help="folder of run files and the default MLflow store (default: runs)")
-    p.add_argument("--no-progress", action="store_true", default=d(False), help="no progress bars")
+    add_quiet(p, was_no_progress=True, default=d(False))
     p.add_argument("--engine", choices=("local", "ray"), default=d("local"),
                    help="local: one run after another here (default); ray: each run a Ray task (pip install -e '.[ray]')")
     p.add_argument("--ray-address", default=d(None), metavar="ADDR|auto",
@@ -82,7 +83,7 @@ def add_parsers(sub) -> None:
 
     lb = sub.add_parser("leaderboard", help="tables and plots of every finished run in MLflow, per dataset",
                         description="Read the finished runs from MLflow, group them by dataset ID and format "
-                                    "version, and write leaderboard.md / .csv / .html, held_out.csv and plots; "
+                                    "version, and write leaderboard.md / .csv / .html, held_out.csv, events.md / .csv and plots; "
                                     "logged as an MLflow artifact.")
     lb.add_argument("--tracking-uri", default=None, help="MLflow store (default: $MLFLOW_TRACKING_URI or sqlite:///runs/mlflow.db)")
     lb.add_argument("--runs-dir", default="runs", help="folder of the default MLflow store (default: runs)")
@@ -144,11 +145,17 @@ def _seeds(text: str) -> list[int]:
 
 def _dataset(args, model: str) -> str:
     """The dataset folder of the sweep (the default one is built on first use), resolved once for every run."""
+    from benchmark.data.format import load_pushes
+    from benchmark.inputs.config import split_tables
+    from benchmark.registry import model_entry
     from benchmark.train.config import resolve_config
-    from benchmark.train.run import ensure_dataset
+    from benchmark.train.prepare import ensure_dataset
 
-    return str(ensure_dataset(resolve_config(model, args.profile, {"data": args.data}, args.set),
-                              progress=not args.no_progress))
+    config = resolve_config(model, args.profile, {"data": args.data}, args.set)
+    data = ensure_dataset(config, progress=not args.quiet)
+    need = ("train", "test") if model_entry(model).kind == "rule" else ("train", "val", "test")
+    split_tables(load_pushes(data), config.input, str(data), need)  # an empty split: one line, before any run
+    return str(data)
 
 
 def _report(result) -> int:
@@ -164,9 +171,12 @@ def _report(result) -> int:
 
 
 def _uri(args) -> str:
-    from benchmark.tracking import resolve_tracking_uri
+    """The tracking URI of the command, checked (scheme, driver, a live server) before it is used."""
+    from benchmark.tracking import check_tracking_uri, resolve_tracking_uri
 
-    return resolve_tracking_uri(args.tracking_uri, args.runs_dir)
+    uri = resolve_tracking_uri(args.tracking_uri, args.runs_dir)
+    check_tracking_uri(uri, args.runs_dir)
+    return uri
 
 
 def _reap(args) -> None:
@@ -196,7 +206,7 @@ def cmd_sweep_grid(args) -> int:
     spec = {"models": models, "seeds": seeds, "profile": args.profile, "sets": list(args.set)}
     _reap(args)
     return _report(run_sweep("grid", configs, spec, tracking_uri=_uri(args), runs_dir=args.runs_dir,
-                             progress=not args.no_progress, runner=_made(make_runner)))
+                             progress=not args.quiet, runner=_made(make_runner)))
 
 
 def cmd_sweep_held_out(args) -> int:
@@ -217,7 +227,7 @@ def cmd_sweep_held_out(args) -> int:
             "sets": list(args.set)}
     _reap(args)
     return _report(run_sweep("held-out", configs, spec, tracking_uri=_uri(args), runs_dir=args.runs_dir,
-                             progress=not args.no_progress, skipped_categories=skipped, runner=_made(make_runner)))
+                             progress=not args.quiet, skipped_categories=skipped, runner=_made(make_runner)))
 
 
 # ------------------------------------------------------------------------------------------ leaderboard
@@ -226,6 +236,9 @@ def cmd_sweep_held_out(args) -> int:
 def cmd_leaderboard(args) -> int:
     from benchmark.leaderboard import check, make_leaderboard, markdown_table, zoo_display
 
+    from benchmark.files.atomic import check_output_folder
+
+    check_output_folder(args.out, "--out")  # a file, a path under a file, a read-only folder: before anything
     checksum = None
     if args.data:
         from benchmark.data.format import dataset_key, load_manifest

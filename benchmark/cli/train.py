@@ -15,6 +15,8 @@ from pathlib import Path
 
 
 def add_parsers(sub) -> None:
+    from benchmark.cli.args import add_quiet
+
     r = sub.add_parser("run", help="train a model, test it, log everything to MLflow",
                        description="Train a registered model on a dataset (the default one is built on first use), "
                                    "test it under the paper's criteria and record the run in MLflow.")
@@ -32,7 +34,7 @@ def add_parsers(sub) -> None:
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config key (YAML value), e.g. --set batch_size=32 --set model_kwargs.hidden=256; "
                         "nearest_neighbour_*: --set features_from=RUN_ID|CHECKPOINT (the trained CNN-RNN)")
-    r.add_argument("--no-progress", action="store_true", help="no progress bars")
+    add_quiet(r, was_no_progress=True)
     r.add_argument("--no-verify", action="store_true",
                    help="skip checking the dataset's files against its checksum (faster; the default verifies)")
     r.set_defaults(func=cmd_run)
@@ -92,11 +94,15 @@ def cmd_run(args) -> int:
                             {"seed": args.seed, "max_steps": args.max_steps, "pretrained": args.pretrained,
                              "data": args.data, "verify": False if args.no_verify else None}, sets)
     result = run_experiment(config, tracking_uri=args.tracking_uri, runs_dir=args.runs_dir, resume=args.resume,
-                            progress=not args.no_progress)
+                            progress=not args.quiet)
     import pandas as pd
 
     with pd.option_context("display.width", 120, "display.max_columns", 10):
         print(result.table().to_string())
+        by_subset = result.subset_table()
+        if len(by_subset):  # format 3: where the model wins and loses (wall, object, fall, topple, still)
+            print()
+            print(by_subset.to_string())
     for floor in result.below_floor():
         print(f"WARNING: {config.model} scores below the rule {floor!r} on test exact "
               f"({100 * result.metrics['exact']:.2f} < {100 * result.floors[floor]['exact']:.2f}): "
@@ -262,31 +268,18 @@ def cmd_predict(args) -> int:
 # ------------------------------------------------------------------------------------------------ models
 
 
-def profile_parameters(name: str, profile: str) -> int:
-    """The trainable parameters of ``name`` as ``profile`` builds it, counted on torch's meta device (no memory,
-    no initialisation: the paper's 131M-parameter AlexNet pair in milliseconds)."""
-    import torch
-
-    from benchmark.train.config import resolve_config
-    from benchmark.train.recipe import build_model
-
-    with torch.device("meta"):
-        model = build_model(resolve_config(name, profile), pretrained="none")
-    return sum(p.numel() for p in model.parameters() if p.requires_grad)
-
-
 def cmd_models(args) -> int:
-    from benchmark.registry import list_models, model_info
+    """The zoo from ``benchmark.train.model_table`` (its committed snapshot while current: no torch, well under
+    a second), one row per model."""
+    from benchmark.train.model_table import zoo_table
 
     rows = []
-    for name in list_models():
-        info = model_info(name, count=False)
-        c = info["input_contract"]
-        if info["kind"] == "rule":
-            rows.append((name, "rule", info["reads"], "-", "-", info["description"]))
+    for name, m in sorted(zoo_table(args.profile)["models"].items()):
+        if m["kind"] == "rule":
+            rows.append((name, "rule", m["reads"], "-", "-", m["description"]))
         else:
-            rows.append((name, "network", " + ".join(c["inputs"]), f"{c['image_channels']}+{c['force_image_channels']}",
-                         f"{profile_parameters(name, args.profile) / 1e6:.1f}M", info["description"]))
+            rows.append((name, "network", " + ".join(m["inputs"]), f"{m['image_channels']}+{m['force_image_channels']}",
+                         f"{m['parameters'][args.profile] / 1e6:.1f}M", m["description"]))
     header = ("model", "kind", "inputs", "channels (image+force)", f"parameters ({args.profile})", "description")
     widths = [max(len(str(r[i])) for r in [header, *rows]) for i in range(5)]
     for r in [header, *rows]:

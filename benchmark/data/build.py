@@ -96,6 +96,35 @@ class BuildConfig:
         }
 
 
+def build_config_of(manifest: dict, where) -> BuildConfig:
+    """The :class:`BuildConfig` a dataset was built with, read back from its manifest's ``build`` (seed, physics,
+    forces, labels, outcomes; the writer settings are encoding, not content, and not recorded). A key missing
+    from a section takes today's default. DatasetError naming ``where`` and the field when a section is missing
+    or holds a key this version does not know."""
+    build = manifest.get("build")
+    if not isinstance(build, dict):
+        raise DatasetError(f"{where}: field 'build' is missing or not a mapping")
+
+    def section(name: str, make):
+        value = build.get(name)
+        if not isinstance(value, dict):
+            raise DatasetError(f"{where}: field 'build.{name}' is missing or not a mapping")
+        try:
+            return make(**value)
+        except (TypeError, ValueError) as e:
+            raise DatasetError(f"{where}: field 'build.{name}' does not fit this version ({e})") from None
+
+    def labels(sample_ticks=SAMPLE_TICKS, **rest):
+        return LabelConfig(sample_ticks=tuple(int(t) for t in sample_ticks), **rest)
+
+    def outcomes(noise=None, splits=("val", "test"), **rest):
+        return OutcomeConfig(noise=PERCEPTION_NOISE if noise is None else Noise(**noise), splits=tuple(splits), **rest)
+
+    return BuildConfig(seed=int(build.get("seed", 0)), physics=section("physics", PhysicsConfig),
+                       forces=section("forces", ForceConfig), labels=section("labels", labels),
+                       outcomes=section("outcomes", outcomes))
+
+
 def build_digest(source: SceneSource, config: BuildConfig) -> str:
     """Digest of everything that determines a shard's content (not the scene count)."""
     params = dict(source.params())

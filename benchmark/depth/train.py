@@ -55,7 +55,7 @@ from benchmark.errors import CheckpointError, DatasetError
 DEPTH_EXPERIMENT = "forscene-bench-depth"
 CHECKPOINT_FORMAT = "forscene-depth-checkpoint/1"
 CHECKPOINT_NAME = "depth.ckpt"
-DEFAULT_DATA = Path("data") / "forscene-procedural"  # as benchmark.train.run.DEFAULT_DATA (not built here)
+DEFAULT_DATA = Path("data") / "forscene-procedural"  # as benchmark.train.prepare.DEFAULT_DATA (not built here)
 
 
 # ------------------------------------------------------------------------------------------------ images

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmark.errors import PredictionsError
+from benchmark.inputs.config import InputConfig, split_tables
 
 PRED_COLUMNS = [f"pred_{t}" for t in range(6)]
 SUMMARY_KEYS = ("exact", "exact_moving", "exact_ci_low", "exact_ci_high", "expected_exact", "ceiling_exact",
@@ -105,9 +106,8 @@ def score_predictions(data_dir, path, verify: bool = True) -> dict[str, dict]:
     from benchmark.eval.rules import score_floors
 
     verify_dataset(data_dir) if verify else load_manifest(data_dir)
-    table = load_pushes(data_dir)
-    test = table[table["split"] == "test"].reset_index(drop=True)
-    train = table[table["split"] == "train"]
+    tables = split_tables(load_pushes(data_dir), InputConfig(), str(data_dir), need=("test",))  # DatasetError: none
+    train, test = tables["train"], tables["test"]
     preds = match_predictions(read_predictions(path), test, path)
     truth = labels_of(test)
     extra = evaluation_inputs(data_dir, test)  # outcomes and subsets, None where the dataset lacks them
@@ -119,6 +119,30 @@ def score_predictions(data_dir, path, verify: bool = True) -> dict[str, dict]:
     if len(train):
         scores.update(score_floors(train, test, 0, Path(data_dir), **extra))
     return scores
+
+
+SUBSET_ORDER = ("scene_decided", "free", "event/touched_wall", "event/touched_object", "event/fell",
+                "event/toppled", "event/still")  # the evaluator's subsets (benchmark.eval.outcomes.push_subsets)
+
+
+def subset_table(scores: dict[str, dict], key: str = "exact"):
+    """``key`` (%) of each named metrics dict on every test push and on each subset the dicts carry (the
+    scene-decided pushes, the free ones, each outcome event), with the subset's push count: a pandas DataFrame,
+    one row per subset, rounded to 0.01. Empty when no dict has a subset (a dataset before format 3)."""
+    import pandas as pd
+
+    first = next(iter(scores.values()))
+    subsets = [s for s in SUBSET_ORDER if f"{s}/n" in first]
+    rows = {"all": {"n": int(first.get("n", 0)), **{name: 100.0 * m.get(key, float("nan"))
+                                                      for name, m in scores.items()}}}
+    for s in subsets:
+        rows[s] = {"n": int(first[f"{s}/n"]), **{name: 100.0 * m.get(f"{s}/{key}", float("nan"))
+                                               if m.get(f"{s}/{key}") is not None else float("nan")
+                                               for name, m in scores.items()}}
+    out = pd.DataFrame.from_dict(rows, orient="index") if subsets else pd.DataFrame()
+    if subsets:
+        out.index.name = f"test {key} (%) by subset"
+    return out.round(2)
 
 
 def summary_table(scores: dict[str, dict]):

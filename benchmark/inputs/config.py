@@ -11,6 +11,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from benchmark.data.format import SPLITS
+
 
 @dataclass
 class InputConfig:
@@ -50,6 +52,28 @@ def seen_pushes(table, held_out: str | None):
         raise ConfigError(f"held_out: no push of category {held_out!r} in the table; "
                          f"categories: {', '.join(sorted(set(table['category'])))}")
     return table[table["category"] != held_out]
+
+
+def split_tables(table, config: InputConfig, where="the dataset", need=SPLITS) -> dict:
+    """The one split rule: ``{"train", "val", "test"}`` -> the pushes of ``table`` each uses. Training is the
+    config's ``train_splits`` (the paper's protocol: train + val), cut to its first ``train_limit`` pushes;
+    validation is ``val``; both leave out ``held_out``'s pushes (:func:`seen_pushes`); the test keeps every test
+    push. DatasetError naming ``where`` and the split when a split of ``need`` has no push (a dataset too small
+    to train and evaluate on), ConfigError for an unknown ``held_out``."""
+    from benchmark.errors import DatasetError
+
+    seen = seen_pushes(table, config.held_out)
+    train = seen[seen["split"].isin(config.train_splits)]
+    if config.train_limit is not None:
+        train = train.iloc[: config.train_limit]
+    out = {"train": train, "val": seen[seen["split"] == "val"], "test": table[table["split"] == "test"]}
+    for split in need:
+        if len(out[split]) == 0:
+            what = f"the {split} split" + (f" ({'+'.join(config.train_splits)})" if split == "train" else "")
+            raise DatasetError(f"{where}: {what} has no pushes" + (f" outside held_out={config.held_out!r}"
+                               if config.held_out is not None and split != "test" else "")
+                               + "; build a dataset with more scenes (`forscene-bench data build --scenes N`, N >= 3)")
+    return {k: v.reset_index(drop=True) for k, v in out.items()}
 
 
 def as_size(size) -> tuple[int, int]:

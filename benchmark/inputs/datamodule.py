@@ -43,7 +43,7 @@ from benchmark.inputs.batch import (  # noqa: F401  (re-exported: the names a mo
 )
 from benchmark.inputs.cache import InputCache
 from benchmark.inputs.sampler import EpochBatches  # noqa: F401  (re-exported: the loaders' batch sampler)
-from benchmark.inputs.config import InputConfig, as_size, seen_pushes  # noqa: F401  (re-exported)
+from benchmark.inputs.config import InputConfig, as_size, seen_pushes, split_tables  # noqa: F401  (re-exported)
 from benchmark.labels.directions import NUM_CLASSES, SEQUENCE_LENGTH
 from benchmark.scenes.categories import PUSHED_CATEGORIES
 
@@ -173,17 +173,8 @@ class ForSceneDataModule(pl.LightningDataModule):
         self.cache.ensure(self.table, self.manifest["checksum"])
         if self.config.depth and self.config.depth_source == "predicted":  # the depth run's, in place of the sensor's
             self.cache = self._predicted_depth_cache()
-        seen = seen_pushes(self.table, self.config.held_out)  # held_out: out of training and validation only
-        for split in SPLITS:
-            names = self.config.train_splits if split == "train" else [split]  # paper protocol: train + val
-            source = self.table if split == "test" else seen
-            part = source[source["split"].isin(names)]
-            if split == "train" and self.config.train_limit is not None:
-                part = part.iloc[: self.config.train_limit]
-            if len(part) == 0:
-                raise DatasetError(f"{self.data_dir}: the {split} split has no pushes (a dataset this small "
-                                   "cannot be trained and evaluated; build more scenes)")
-            self.splits[split] = PushSplit(part, self.cache, self.config.depth)
+        tables = split_tables(self.table, self.config, str(self.data_dir))  # the one split rule
+        self.splits = {split: PushSplit(tables[split], self.cache, self.config.depth) for split in SPLITS}
 
     def _predicted_depth_cache(self):
         """The opened input cache with a depth run's predicted depth (uint16 mm, the same size) as its ``depth``:

@@ -16,6 +16,7 @@ from benchmark.console import quiet_backends
 from benchmark.data.format import load_manifest
 from benchmark.train import ddp, run
 from benchmark.train.config import RunConfig
+from benchmark.train.prepare import resolve_depth_run
 
 
 def worker_main() -> int:
@@ -27,10 +28,12 @@ def worker_main() -> int:
     run.log = lambda message: None  # rank zero speaks for the run; errors still reach stderr as tracebacks
     config = RunConfig.from_dict(spec["config"], ddp.WORKER_ENV)
     data = Path(spec["data"])
+    manifest = load_manifest(data)
     try:
         run.train_and_test(config, ddp.NullTracker(spec["tracking_uri"]), spec["run_id"], Path(spec["run_dir"]), data,
-                           load_manifest(data), Path(spec["resume"]) if spec.get("resume") else None, False, [],
-                           spec.get("trainer_overrides") or {}, time.perf_counter())
+                           manifest, Path(spec["resume"]) if spec.get("resume") else None, False, [],
+                           spec.get("trainer_overrides") or {}, time.perf_counter(),
+                           depth_run=resolve_depth_run(config, spec["tracking_uri"], manifest))  # rank zero's, by id
     except signals.Interrupted:
         return 0  # rank zero stopped the run (and marks it KILLED)
     return 0

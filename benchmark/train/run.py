@@ -25,19 +25,35 @@ random states: it ends with the same weights, metrics and predictions as an unin
 from __future__ import annotations
 
 import time
+import zipfile
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
+import yaml
 
+from benchmark import __version__, liveness
 from benchmark.console import log, quiet_backends
-from benchmark.data.format import dataset_key, load_manifest
+from benchmark.data.format import dataset_key, labels_of
 from benchmark.errors import CheckpointError, ConfigError
+from benchmark.eval.figures import Sample, noise_curve_figure, pick_samples, relaxed_curves, sample_grid
+from benchmark.eval.metrics import evaluate
+from benchmark.eval.predictions import subset_table, summary_table, write_predictions
+from benchmark.eval.rules import fit_predict
 from benchmark.files.atomic import write_json, write_text
+from benchmark.files.images import read_rgb
+from benchmark.inputs.datamodule import ForSceneDataModule
+from benchmark.registry import model_entry
+from benchmark.signals import Interrupted, stop_on_signal
+from benchmark.tracking import MlflowCallback, Tracker, check_tracking_uri, git_commit, hardware, resolve_tracking_uri
+from benchmark.train import ddp
 from benchmark.train.config import RunConfig, config_yaml, flat_params
+from benchmark.train.force_warmup import cached_warm_up, default_cache_dir, effective_steps
+from benchmark.train.prepare import PreparedRun, prepare_run
 from benchmark.train.protocol import protocol_tags
+from benchmark.train.recipe import (build_trainer, gather_predictions, make_recipe, needs_depth, read_weights_only,
+                                    set_determinism)
 
-DEFAULT_DATA = Path("data") / "forscene-procedural"  # relative to the current directory
 FIG6_SAMPLES = 12  # test samples in the Figure 6 grid
 
 
@@ -56,35 +72,19 @@ class RunResult:
 
     def table(self):
         """Test metrics (%) of the model (and its alternatives) beside the floor rules, a pandas DataFrame."""
-        from benchmark.eval.predictions import summary_table
-
         return summary_table({self.config.model: self.metrics,
                               **{f"{self.config.model} ({k})": v for k, v in self.alternatives.items()},
                               **{k: v for k, v in self.floors.items() if k != self.config.model}})
 
+    def subset_table(self):
+        """Test exact (%) of the model and the floors on every test push, the scene-decided ones, the free ones
+        and each outcome event (wall, object, fall, topple, still), with each subset's push count."""
+        return subset_table({self.config.model: self.metrics,
+                             **{k: v for k, v in self.floors.items() if k != self.config.model}})
+
     def below_floor(self) -> list[str]:
         """The floor rules whose test exact accuracy is higher than the model's."""
         return [k for k, m in self.floors.items() if k != self.config.model and m["exact"] > self.metrics["exact"]]
-
-
-def ensure_dataset(config: RunConfig, progress: bool = True) -> Path:
-    """The dataset folder of ``config``; the default procedural dataset is built on first use."""
-    if config.data is not None:
-        path = Path(config.data)
-        load_manifest(path)  # DatasetError: missing or another format
-        return path
-    path = DEFAULT_DATA
-    if not (path / "manifest.json").exists():
-        from benchmark.data.build import BuildConfig, build_dataset
-        from benchmark.sources import ProceduralSource
-
-        log(f"default dataset {path} not found: building it ({config.default_scenes} procedural scenes, 2 workers; "
-            "about 20 minutes on 2 cores, once; `forscene-bench data build --preset tiny --out DIR` and `--data DIR` "
-            "for a first try in a minute)")
-        build_dataset(ProceduralSource(scenes=config.default_scenes), path, BuildConfig(seed=0), workers=2,
-                      progress=progress)
-    load_manifest(path)
-    return path
 
 
 def _run_tags(config: RunConfig, manifest: dict) -> dict:
@@ -96,8 +96,6 @@ def _run_tags(config: RunConfig, manifest: dict) -> dict:
 def _check_checkpoint_archive(path: Path) -> None:
     """CheckpointError naming ``path`` unless it is a whole torch.save archive (a zip: a truncated file has lost its
     central directory, a damaged one fails a member's CRC); checked before the run is reopened."""
-    import zipfile
-
     try:
         with zipfile.ZipFile(path) as archive:
             bad = archive.testzip()
@@ -106,7 +104,6 @@ def _check_checkpoint_archive(path: Path) -> None:
     if bad is not None:
         raise CheckpointError(f"--resume: {path} is truncated or corrupt ({bad}); delete it and start the run again "
                               "without --resume")
-    from benchmark.train.recipe import read_weights_only
 
     ckpt = read_weights_only(path, "--resume: ", "; delete it and start the run again without --resume")
     missing = [k for k in ("pytorch-lightning_version", "state_dict", "loops", "hyper_parameters")
@@ -119,21 +116,16 @@ def _check_checkpoint_archive(path: Path) -> None:
 def _resume_candidates(tracker, config: RunConfig, key: dict, runs_dir: Path) -> list:
     """Unfinished runs of the same model, profile, seed, dataset and ``held_out`` with a ``last.ckpt``, newest
     first (a run made before ``held_out`` was logged counts as every category seen)."""
-    from benchmark.liveness import run_folder
-
     held_out = str(config.held_out)
     return [r for r in tracker.find_resumable(key)
             if r.data.params.get("held_out", "None") == held_out
-            and (run_folder(r, runs_dir) / "checkpoints" / "last.ckpt").is_file()]
+            and (liveness.run_folder(r, runs_dir) / "checkpoints" / "last.ckpt").is_file()]
 
 
 def _open_run(tracker, config: RunConfig, manifest: dict, runs_dir: Path, resume):
     """(run id, config to use, checkpoint to resume from or None, run folder, the run's held lock).
-
     The lock (``benchmark.liveness``) is taken before a resumed run is reopened: a run whose lock a live process
     holds is refused (RunInUseError, exit 2)."""
-    from benchmark import liveness
-
     key = {k: str(v) for k, v in _run_tags(config, manifest).items()}
     if not resume:
         run_id = tracker.start(run_name=f"{config.model}-{config.profile}-s{config.seed}", tags=key)
@@ -169,7 +161,6 @@ def _open_run(tracker, config: RunConfig, manifest: dict, runs_dir: Path, resume
         raise CheckpointError(f"--resume: run {run_id} has no {ckpt.name} / config.yaml in {run_dir} "
                               "(killed before its first checkpoint? start it again without --resume)")
     _check_checkpoint_archive(ckpt)
-    import yaml
 
     resumed = RunConfig.from_dict(yaml.safe_load(saved.read_text()), str(saved))
     if resumed.to_dict() != {**config.to_dict(), "data": resumed.data}:
@@ -187,10 +178,6 @@ def _open_run(tracker, config: RunConfig, manifest: dict, runs_dir: Path, resume
 
 
 def _provenance_tags(config: RunConfig, manifest: dict, data: Path, run_dir: Path) -> dict:
-    from benchmark import __version__
-    from benchmark.registry import model_entry
-    from benchmark.tracking import git_commit, hardware
-
     return {**protocol_tags(config, model_entry(config.model).kind),
         "dataset.id": dataset_key(manifest), "dataset.checksum": manifest["checksum"],
         "dataset.format_version": manifest["format_version"], "dataset.path": str(data.resolve()), "dataset.source": manifest.get("source", ""),
@@ -201,56 +188,37 @@ def _provenance_tags(config: RunConfig, manifest: dict, data: Path, run_dir: Pat
 
 def run_experiment(config: RunConfig, *, tracking_uri: str | None = None, runs_dir="runs", resume=None,
                    progress: bool = True, callbacks=(), trainer_overrides: dict | None = None) -> RunResult:
-    """Train, test and track one run (see the module docstring). ``resume``: None, "latest" or a run id.
+    """Run one configuration: config in, run record out (see the module docstring). Everything settled before
+    the MLflow run exists (dataset, splits, resolved inputs, floors) is :func:`benchmark.train.prepare.prepare_run`'s;
+    a refusal there leaves no run behind. ``resume``: None, "latest" or a run id.
 
     ``callbacks`` / ``trainer_overrides`` go to the Lightning Trainer (tests use them to stop a run early).
     """
     t0 = time.perf_counter()
-    from benchmark.tracking import MlflowCallback, Tracker, check_tracking_uri, resolve_tracking_uri
-    from benchmark.data.format import check_push_columns
-    from benchmark.signals import Interrupted, stop_on_signal
-    from benchmark.train.config import check_config
-
     quiet_backends()
-
-    from benchmark.data.verify import verify_dataset
-    from benchmark.registry import model_entry
-
     runs_dir = Path(runs_dir)
-    kind = model_entry(config.model).kind  # UnknownModelError before anything is created
-    check_config(config)  # a RunConfig built by hand: the same checks as resolve_config's
+    model_entry(config.model)  # UnknownModelError before the store is touched
     uri = resolve_tracking_uri(tracking_uri, runs_dir)
     check_tracking_uri(uri, runs_dir)  # scheme, writable folders, a live server: before any dataset or run
-    data = ensure_dataset(config, progress)
-    manifest = verify_dataset(data) if config.verify else load_manifest(data)
-    check_push_columns(data)  # the table's schema, before the MLflow run exists
     if uri.startswith("sqlite:///"):
         Path(uri[len("sqlite:///"):]).parent.mkdir(parents=True, exist_ok=True)
     tracker = Tracker(uri)
-    factory = model_entry(config.model).factory
-    if kind == "rule" and resume is None and hasattr(factory, "prepare"):  # the nearest neighbour: features_from
-        config.model_kwargs = factory.prepare(config, tracker, manifest)  # resolved (or refused) before the run exists
-    if kind == "rule":  # bad model_kwargs (a name, a type) refused before the run exists
-        from benchmark.eval.rules import build_rule
-
-        build_rule(config.model, config.seed, data, config.model_kwargs)
-    if kind != "rule" and resume is None:  # depth=predicted: the depth run resolved (or refused) before the run exists
-        depth_run = _depth_run(config, tracker, manifest)
-        if depth_run is not None:
-            config.depth_model = depth_run.run_id  # recorded in the params: the run it read
-    run_id, config, resume_ckpt, run_dir, lock = _open_run(tracker, config, manifest, runs_dir, resume)
-    config.data = str(data)
+    prepared = prepare_run(config, uri, tracker, resume=resume, progress=progress)
+    run_id, config, resume_ckpt, run_dir, lock = _open_run(tracker, prepared.config, prepared.manifest, runs_dir,
+                                                           resume)
+    prepared = prepared.for_config(config)  # a resumed run: its saved config
     log(f"MLflow run {run_id} ({uri}); run folder {run_dir}")
     status = "FAILED"
     try:
-        if kind == "rule":
+        if prepared.kind == "rule":
             if resume_ckpt is not None:
                 raise CheckpointError(f"--resume: {config.model!r} is a rule (fitted in seconds): run it again")
-            result = _fit_and_test(config, tracker, run_id, run_dir, data, manifest, t0)
+            result = _fit_and_test(prepared, tracker, run_id, run_dir, t0)
         else:
             stop = stop_on_signal(run_dir / "checkpoints" / "last.ckpt")  # a signal: save last.ckpt, stop, KILLED
-            result = train_and_test(config, tracker, run_id, run_dir, data, manifest, resume_ckpt, progress,
-                                     [MlflowCallback(tracker), stop, *callbacks], trainer_overrides or {}, t0)
+            result = train_and_test(config, tracker, run_id, run_dir, prepared.data, prepared.manifest, resume_ckpt,
+                                    progress, [MlflowCallback(tracker), stop, *callbacks], trainer_overrides or {},
+                                    t0, depth_run=prepared.depth_run, prepared=prepared)
         status = "FINISHED"
         return result
     except (KeyboardInterrupt, Interrupted):  # Ctrl-C, SIGTERM (benchmark.signals)
@@ -278,29 +246,6 @@ def _record_failure(tracker, error: BaseException) -> None:
         pass
 
 
-def _depth_run(config: RunConfig, tracker, manifest: dict):
-    """The depth run a ``_depth`` model reads with ``depth=predicted`` (``benchmark.depth.predicted``: ConfigError
-    when there is none on this dataset), else None."""
-    from benchmark.train.recipe import needs_depth
-
-    if config.depth != "predicted" or not needs_depth(config.model):
-        return None
-    from benchmark.depth.predicted import resolve_depth_run
-
-    return resolve_depth_run(tracker.uri, manifest["checksum"], config.depth_model)
-
-
-def _split_tables(table, config: RunConfig):
-    """(training table: the config's train_splits, validation table, test table) of a push table; the pushes
-    of ``config.held_out`` leave training and validation (``inputs.config.seen_pushes``), the test keeps them."""
-    from benchmark.inputs.config import seen_pushes
-
-    seen = seen_pushes(table, config.held_out)
-    return (seen[seen["split"].isin(config.train_splits)].reset_index(drop=True),
-            seen[seen["split"] == "val"].reset_index(drop=True),
-            table[table["split"] == "test"].reset_index(drop=True))
-
-
 def _start_outputs(config, tracker, run_dir, data, manifest, resume_ckpt, counts: dict) -> None:
     """The run folder, its config.yaml, and (for a new run) the params, the split sizes and the provenance tags."""
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -312,20 +257,16 @@ def _start_outputs(config, tracker, run_dir, data, manifest, resume_ckpt, counts
         tracker.log_artifact(run_dir / "config.yaml")
 
 
-def _finish(config, tracker, run_id, run_dir, data, train, test, preds, step: int, t0, extra=(),
+def _finish(prepared: PreparedRun, tracker, run_id, run_dir, test, preds, step: int, t0, extra=(),
             alternatives=None) -> RunResult:
-    """Evaluate ``preds`` (test-table order) beside the floors; write and log metrics, predictions, figures.
-    With the dataset's outcome distributions and subsets (format 3) their metrics come too (``test/expected_exact``,
-    ``test/scene_decided/exact``, ...; ``benchmark.eval.outcomes``)."""
-    from benchmark.data.format import labels_of
-    from benchmark.eval.metrics import evaluate
-    from benchmark.eval.outcomes import evaluation_inputs
-    from benchmark.eval.rules import score_floors
-
+    """Evaluate ``preds`` (``test``'s order, which is the prepared test table's) beside the prepared floors; write
+    and log metrics, predictions, figures. With the dataset's outcome distributions and subsets (format 3) their
+    metrics come too (``test/expected_exact``, ``test/scene_decided/exact``, ...; ``benchmark.eval.outcomes``)."""
+    config, data, inputs, floors = prepared.config, prepared.data, prepared.eval_inputs, prepared.floors
+    if not test["push_id"].equals(prepared.tables["test"]["push_id"]):  # the one split rule: cannot differ
+        raise RuntimeError("the test pushes differ from the prepared test split")
     truth = labels_of(test)
-    inputs = evaluation_inputs(data, test)  # outcomes and subsets of the test pushes; None where the dataset lacks them
     metrics = evaluate(truth, preds, test["category"].to_numpy(), **inputs)
-    floors = score_floors(train, test, config.seed, data, **inputs)
     artifacts = [*_write_outputs(run_dir, config, data, test, preds, metrics, floors), *extra]
     tracker.log_metrics({f"test/{k}": v for k, v in metrics.items()}, step=step)
     held = test["category"].to_numpy() == config.held_out  # (N,) the held-out category's test pushes
@@ -347,14 +288,10 @@ def _finish(config, tracker, run_id, run_dir, data, train, test, preds, step: in
     return result
 
 
-def _fit_and_test(config, tracker, run_id, run_dir, data, manifest, t0) -> RunResult:
+def _fit_and_test(prepared: PreparedRun, tracker, run_id, run_dir, t0) -> RunResult:
     """A rule: fit on the training split(s) in seconds, predict the test split, evaluate and log as any run."""
-    from benchmark.files.atomic import write_json
-    from benchmark.eval.rules import fit_predict
-
-    from benchmark.data.format import load_pushes
-
-    train, val, test = _split_tables(load_pushes(data), config)
+    config, data, manifest = prepared.config, prepared.data, prepared.manifest
+    train, val, test = (prepared.tables[s] for s in ("train", "val", "test"))
     _start_outputs(config, tracker, run_dir, data, manifest, None,
                    {"n_train": len(train), "n_val": len(val), "n_test": len(test),
                     "n_test_held_out": int((test["category"] == config.held_out).sum())})
@@ -363,8 +300,6 @@ def _fit_and_test(config, tracker, run_id, run_dir, data, manifest, t0) -> RunRe
     rule, preds = fit_predict(config.model, train, test, config.seed, data, config.model_kwargs)
     extra = [(write_json(run_dir / "model" / "rule_state.json", {"model": config.model, **rule.state()}), "model")]
     if hasattr(rule, "curve"):  # the physics oracle: exact accuracy against the geometric noise
-        from benchmark.data.format import labels_of
-        from benchmark.eval.figures import noise_curve_figure
 
         curve = rule.curve(test, labels_of(test), known={rule.noise: preds})  # the default noise: predicted above
         for noise, exact in curve.items():
@@ -376,33 +311,23 @@ def _fit_and_test(config, tracker, run_id, run_dir, data, manifest, t0) -> RunRe
         extra += [(path, "model") for path in rule.save(run_dir / "model")]
     alternatives = {}
     if hasattr(rule, "alternatives"):  # the same rule's other predictions (nearest neighbour: exact, cosine search)
-        from benchmark.data.format import labels_of
-        from benchmark.eval.metrics import evaluate
 
         for name, other in rule.alternatives(test).items():
             alternatives[name] = evaluate(labels_of(test), other, test["category"].to_numpy())
             tracker.log_metrics({f"test_{name}/{k}": v for k, v in alternatives[name].items()}, step=0)
         extra.append((write_json(run_dir / "metrics" / "test_alternatives.json", alternatives), "metrics"))
-    return _finish(config, tracker, run_id, run_dir, data, train, test, preds, 0, t0, extra, alternatives)
+    return _finish(prepared, tracker, run_id, run_dir, test, preds, 0, t0, extra, alternatives)
 
 
 def train_and_test(config, tracker, run_id, run_dir, data, manifest, resume_ckpt, progress, callbacks,
-                   trainer_overrides, t0) -> RunResult:
-    """Train a network on an opened run and test it (rank zero: evaluate and log; a DDP worker,
-    ``benchmark.train.ddp_worker``, with a tracker that records nothing: returns None after the predictions)."""
-    from benchmark.inputs.datamodule import ForSceneDataModule
-    from benchmark.train import ddp
-    from benchmark.train.recipe import (
-        build_trainer,
-        gather_predictions,
-        make_recipe,
-        needs_depth,
-        set_determinism,
-    )
-
+                   trainer_overrides, t0, *, depth_run=None, prepared: PreparedRun | None = None) -> RunResult | None:
+    """Train a network on an opened run and test it. Rank zero (``prepared`` given: its floors and evaluator
+    inputs) evaluates and logs; a DDP worker (``benchmark.train.ddp_worker``, ``prepared`` None, a tracker that
+    records nothing) returns None after the predictions. ``depth_run``: what ``depth=predicted`` reads
+    (``prepare.resolve_depth_run``)."""
     set_determinism(config.seed, config.threads)
     dm = ForSceneDataModule(data, replace(config.input, depth=needs_depth(config.model)),  # depth: the model's contract
-                            depth_run=_depth_run(config, tracker, manifest))  # depth=predicted: whose prediction
+                            depth_run=depth_run)  # depth=predicted: whose prediction
     dm.prepare_data()
     dm.setup("fit")
     _start_outputs(config, tracker, run_dir, data, manifest, resume_ckpt,
@@ -432,11 +357,9 @@ def train_and_test(config, tracker, run_id, run_dir, data, manifest, resume_ckpt
     batches = trainer.predict(recipe, datamodule=dm, ckpt_path=str(best))  # [{"row", "pred"}] per batch, this process's
     preds = gather_predictions(trainer, batches, len(dm.splits["test"])).numpy()  # (N, 6) test-table order, all processes
     ddp.finish(trainer)  # several devices: the workers leave here; rank zero alone evaluates and logs
-    if not trainer.is_global_zero:
+    if not trainer.is_global_zero or prepared is None:
         return None
-
-    train = _split_tables(dm.table, config)[0]  # the table the data module loaded; floors fit on train_splits
-    return _finish(config, tracker, run_id, run_dir, data, train, dm.splits["test"].table, preds, global_step, t0,
+    return _finish(prepared, tracker, run_id, run_dir, dm.splits["test"].table, preds, global_step, t0,
                    [(best, "checkpoints")])
 
 
@@ -445,8 +368,6 @@ def _warm_up_force_tower(model, config: RunConfig, src_hw, tracker, cache_dir: P
     (:mod:`benchmark.train.force_warmup`; at most half of ``max_steps``), or its cached result from ``cache_dir``
     (default: the user cache, ``force_warmup.default_cache_dir``, shared by every runs folder); what it reached is
     logged as metrics of the run, its steps as ``warmup/steps``, its cache key as the tag ``forscene.force_warmup``."""
-    from benchmark.train.force_warmup import cached_warm_up, default_cache_dir, effective_steps
-
     tower = getattr(model, "force_tower", None)
     if tower is None:
         raise ConfigError(f"force_warmup_steps={config.force_warmup_steps}: model {config.model!r} has no force "
@@ -472,11 +393,6 @@ def _warm_up_force_tower(model, config: RunConfig, src_hw, tracker, cache_dir: P
 
 def _write_outputs(run_dir: Path, config, data: Path, test, preds, metrics, floors) -> list[tuple[Path, str]]:
     """Predictions table, metrics JSON and figures in the run folder; (path, artifact folder) pairs."""
-    from benchmark.data.format import labels_of
-    from benchmark.eval.figures import Sample, pick_samples, relaxed_curves, sample_grid
-    from benchmark.eval.predictions import write_predictions
-    from benchmark.files.images import read_rgb
-
     truth = labels_of(test)
     pred_path = write_predictions(run_dir / "predictions" / "test_predictions.parquet", test, preds)
     metrics_path = write_json(run_dir / "metrics" / "test_metrics.json", {"model": metrics, "floors": floors})
