@@ -1,6 +1,7 @@
 """The input cache: every scene image of a dataset decoded once per input resolution into memory-mapped arrays.
 
-``InputCache(dataset_dir, size).ensure()`` builds ``<dataset>/cache/<H>x<W>/`` if it is missing or stale:
+``InputCache(dataset_dir, size).ensure()`` builds ``<dataset>/cache/<H>x<W>/`` (a read-only dataset's: in the user
+cache, :func:`default_root`) if it is missing or stale:
 ``rgb.npy`` (N_images, H, W, 3) uint8 resized with ``cv2.INTER_AREA``, ``depth.npy`` (N_images, H, W) uint16
 millimetres resized with ``cv2.INTER_NEAREST`` (so invalid pixels stay 0), and ``index.json`` recording the
 dataset checksum and the image order. The folder is written in a temporary folder and renamed into place
@@ -25,6 +26,7 @@ from benchmark.data.format import load_manifest, load_pushes
 from benchmark.errors import DatasetError
 from benchmark.files.atomic import atomic_folder, clean_stale_temporaries, write_json
 from benchmark.files.images import read_depth, read_rgb
+from benchmark.files.user_cache import user_cache_dir
 from benchmark.inputs.config import as_size
 
 CACHE_FORMAT = "forscene-input-cache/2"  # 2: records each source image's size and modification time
@@ -46,18 +48,41 @@ def resize_depth(depth: np.ndarray, size) -> np.ndarray:
     return cv2.resize(depth, (w, h), interpolation=cv2.INTER_NEAREST)
 
 
+def default_root(dataset_dir: Path) -> Path:
+    """``<dataset>/cache`` where the dataset folder can be written in; for a read-only dataset (a shared mount,
+    a downloaded copy) the user cache's ``inputs/<dataset checksum>`` (:mod:`benchmark.files.user_cache`), so a
+    read-only dataset can be trained on and is never written."""
+    inside = Path(dataset_dir) / "cache"
+    if _writable(inside if inside.is_dir() else Path(dataset_dir)):
+        return inside
+    return user_cache_dir("inputs") / load_manifest(dataset_dir)["checksum"][:16]
+
+
+def _writable(folder: Path) -> bool:
+    """Whether a file can be created in ``folder`` (probed: permission bits, read-only mounts and ACLs count)."""
+    import tempfile
+
+    try:
+        fd, name = tempfile.mkstemp(prefix=".probe-", dir=folder)
+    except OSError:
+        return False
+    os.close(fd)
+    os.unlink(name)
+    return True
+
+
 class InputCache:
     """Decoded, resized images of one dataset at one resolution, as memory-mapped arrays.
 
     ``InputCache(dataset_dir, size).ensure()`` builds the cache if it is missing or stale and returns self;
     then ``rgb`` is (N_images, H, W, 3) uint8, ``depth`` (N_images, H, W) uint16 mm and ``image_index`` maps
-    a push table's ``rgb_path`` to its row. ``root`` defaults to ``<dataset>/cache``.
+    a push table's ``rgb_path`` to its row. ``root`` defaults to :func:`default_root`.
     """
 
     def __init__(self, dataset_dir, size, root=None, workers: int | None = None):
         self.dataset_dir = Path(dataset_dir)
         self.size = as_size(size)
-        self.root = Path(root) if root is not None else self.dataset_dir / "cache"
+        self.root = Path(root) if root is not None else default_root(self.dataset_dir)
         self.path = self.root / f"{self.size[0]}x{self.size[1]}"
         self.workers = workers or min(4, os.cpu_count() or 1)  # cv2 decodes outside the GIL
         self.rgb: np.ndarray | None = None

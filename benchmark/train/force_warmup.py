@@ -38,6 +38,8 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from benchmark.files.user_cache import user_cache_dir
+
 TARGETS = ("cos_azimuth", "sin_azimuth", "magnitude", "impact_u", "impact_v")
 RECIPE_VERSION = 1  # bump when the warm-up itself changes: older cached towers are then not reused
 
@@ -127,12 +129,7 @@ def effective_steps(warmup_steps: int, max_steps: int) -> int:
 def default_cache_dir() -> Path:
     """Where warmed towers are kept for every runs folder: ``$FORSCENE_CACHE/force_warmup``, else
     ``$XDG_CACHE_HOME/forscene-bench/force_warmup``, else ``~/.cache/forscene-bench/force_warmup``."""
-    import os
-
-    root = os.environ.get("FORSCENE_CACHE")
-    if not root:
-        root = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "forscene-bench"
-    return Path(root) / "force_warmup"
+    return user_cache_dir("force_warmup")
 
 
 def cache_key(tower: nn.Module, frames, size, sigma_min_px: float, steps: int, seed: int,

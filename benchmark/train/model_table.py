@@ -25,6 +25,8 @@ import json
 import os
 from pathlib import Path
 
+from benchmark.files.user_cache import user_cache_dir
+
 TABLE = Path(__file__).with_name("model_table.json")
 BENCHMARK = Path(__file__).resolve().parents[1]
 OWN_SOURCES = ("registry.py", "train/model_table.py")  # under benchmark/: the contract and the table itself
@@ -131,10 +133,7 @@ def make_table(profiles: list[str] | None = None) -> dict:
 
 def cache_file(fp: str) -> Path:
     """The user cache's copy of the table of fingerprint ``fp``."""
-    root = os.environ.get("FORSCENE_CACHE")
-    if not root:
-        root = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "forscene-bench"
-    return Path(root) / "models" / f"{fp}.json"
+    return user_cache_dir("models") / f"{fp}.json"
 
 
 def _read(path: Path, fp: str, profile: str) -> dict | None:
