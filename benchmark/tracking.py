@@ -314,7 +314,32 @@ class Tracker:
             self.client.log_batch(self.run_id, metrics=items[i:i + 500])
 
     def log_artifact(self, path: str | os.PathLike, artifact_path: str | None = None) -> None:
+        """Log a file of the run folder as an artifact. Where the artifact store is a local folder (the default
+        SQLite store's ``mlartifacts/``) the artifact is a hard link to the run folder's file, so its bytes are
+        stored once (a checkpoint is not copied); elsewhere (a server, another file system) MLflow copies it."""
+        dest = self._local_artifact_dir(artifact_path)
+        if dest is not None:
+            target = dest / Path(path).name
+            try:
+                dest.mkdir(parents=True, exist_ok=True)
+                if target.exists() or target.is_symlink():
+                    target.unlink()
+                os.link(path, target)
+                return
+            except OSError:  # another device, a file system without hard links: copy
+                pass
         self.client.log_artifact(self.run_id, str(path), artifact_path)
+
+    def _local_artifact_dir(self, artifact_path: str | None) -> Path | None:
+        """The local folder of this run's artifacts under ``artifact_path``, or None for a remote store."""
+        from urllib.parse import unquote, urlparse
+
+        uri = self.client.get_run(self.run_id).info.artifact_uri
+        parsed = urlparse(uri)
+        if parsed.scheme not in ("", "file") or (parsed.netloc not in ("", "localhost")):
+            return None
+        root = Path(unquote(parsed.path))
+        return root / artifact_path if artifact_path else root
 
     def log_dataset(self, manifest: dict, path, splits: dict[str, int]) -> None:
         """The dataset as the run's input (MLflow's Dataset column): named by its source, its digest the dataset

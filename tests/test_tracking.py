@@ -96,6 +96,26 @@ def test_run_holds_the_artifacts(run):
     assert preds["push_id"].is_unique and int(r.data.metrics["test/n"]) == len(preds)
 
 
+def test_each_artifact_is_stored_once(run):
+    """A local store's artifact is the run folder's file itself (a hard link): a checkpoint's bytes are on
+    disk once, not once in runs/<id>/ and again in mlartifacts/."""
+    import os
+    from pathlib import Path
+    from urllib.parse import urlparse
+
+    client, r, tiny = run
+    store = Path(urlparse(r.info.artifact_uri).path)
+    run_dir = Path(r.data.tags["forscene.run_dir"])
+    pairs = [("checkpoints/best.ckpt", "checkpoints/best.ckpt"), ("config.yaml", "config.yaml"),
+             ("predictions/test_predictions.parquet", "predictions/test_predictions.parquet"),
+             ("figures/fig6_samples.png", "figures/fig6_samples.png")]
+    for artifact, own in pairs:
+        a, b = (store / artifact).stat(), (run_dir / own).stat()
+        assert (a.st_dev, a.st_ino) == (b.st_dev, b.st_ino), artifact
+        assert a.st_nlink >= 2
+    assert os.path.getsize(run_dir / "checkpoints" / "best.ckpt") > 0
+
+
 # -------------------------------------------------------------------------------------------------- resume
 
 
