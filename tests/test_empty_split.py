@@ -1,5 +1,6 @@
 """A dataset with an empty split: `run`, `sweep` and `evaluate` refuse it in one line, exit 2, before any MLflow
-run or run folder exists (the split rule is benchmark.inputs.config.split_tables, applied once, before the run)."""
+run or run folder exists (the split rule is benchmark.inputs.config.split_tables, applied once, before the run);
+and a push table edited to hold a label that is no class, read with --no-verify, is refused the same way."""
 
 from __future__ import annotations
 
@@ -78,3 +79,17 @@ def test_evaluate_refuses_an_empty_test_split(capsys, tmp_path, no_test_split):
     rc = cli.main(["evaluate", "--data", str(no_test_split), "--predictions", str(preds), "--no-verify"])
     err = capsys.readouterr().err
     assert rc == 2 and "the test split has no pushes" in err and len(err.strip().splitlines()) == 1
+
+
+def test_run_refuses_a_label_that_is_no_class(capsys, in_tmp, tiny_dataset, tmp_path):
+    copy = tmp_path / "label99"
+    shutil.copytree(tiny_dataset, copy, ignore=shutil.ignore_patterns("cache"))
+    table = load_pushes(copy)
+    victim = table["push_id"].iloc[3]
+    table.loc[3, "label_0"] = 99
+    table.to_parquet(copy / "pushes.parquet", index=False)
+    rc = cli.main(["run", "--model", "force_direction", "--data", str(copy), "--no-verify"])
+    err = capsys.readouterr().err
+    assert rc == 2 and len(err.strip().splitlines()) == 1, err
+    assert "label_0" in err and repr(victim) in err and "99" in err
+    assert _runs_in(in_tmp / "runs" / "mlflow.db") == 0

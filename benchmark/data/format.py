@@ -42,7 +42,7 @@ import numpy as np
 
 from benchmark import __version__
 from benchmark.errors import DatasetError
-from benchmark.labels.directions import SEQUENCE_LENGTH
+from benchmark.labels.directions import NUM_CLASSES, SEQUENCE_LENGTH
 
 # 2: procedural split 60 : 15 : 25, walls close only convex corners (physics = rendering), full-precision
 #    scene JSON, the force image's saturation from the impulse |J| (recorded under conventions)
@@ -277,6 +277,18 @@ def check_push_columns(path: str | os.PathLike) -> None:
     missing = [c for c in PUSH_COLUMNS if c not in names]
     if missing:
         raise DatasetError(f"{table_path}: the push table lacks column(s) {', '.join(missing)}")
+
+
+def check_labels(table, path: str | os.PathLike) -> None:
+    """DatasetError naming the column, a push and the value when a label of the push table is not a class index
+    (0-16 a direction, 17 stop): what ``--no-verify`` lets through from an edited table."""
+    for column in [c for c in (*LABEL_COLUMNS, *FREE_LABEL_COLUMNS) if c in table.columns]:
+        values = table[column].to_numpy()
+        bad = ~np.isin(values, np.arange(NUM_CLASSES))
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise DatasetError(f"{Path(path) / 'pushes.parquet'}: {column} of push {table['push_id'].iloc[i]!r} is "
+                               f"{values[i]!r}, not a class 0-{NUM_CLASSES - 1} ({int(bad.sum())} such labels)")
 
 
 def load_outcome_table(path: str | os.PathLike):

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from benchmark.console import log
-from benchmark.data.format import check_push_columns, load_manifest, load_pushes
+from benchmark.data.format import check_labels, check_push_columns, load_manifest, load_pushes
 from benchmark.data.verify import verify_dataset
 from benchmark.eval.outcomes import evaluation_inputs
 from benchmark.eval.rules import build_rule, score_floors
@@ -121,6 +121,8 @@ def _split_key(config: RunConfig) -> tuple:
 def _tables_and_floors(config: RunConfig, kind: str, data: Path) -> tuple[dict, dict, dict]:
     """(split tables, evaluator inputs of the test pushes, floor metrics): DatasetError names an empty split."""
     need = ("train", "test") if kind == "rule" else ("train", "val", "test")  # a network validates
-    tables = split_tables(load_pushes(data), config.input, str(data), need)
+    table = load_pushes(data)
+    check_labels(table, data)  # an edited table read with --no-verify: a label that is no class
+    tables = split_tables(table, config.input, str(data), need)
     inputs = evaluation_inputs(data, tables["test"])
     return tables, inputs, score_floors(tables["train"], tables["test"], config.seed, data, **inputs)
