@@ -2,9 +2,12 @@
 
 Importing this package registers every model (the registry imports it through the ``forscene_bench.models``
 entry point): ``cnn_rnn`` (the paper's CNN-RNN family), ``rules`` (chance, most_frequent, force_direction,
-force_lookup) and ``physics_oracle``; the paper's Table 1 baselines ``regression`` (regression_alexnet,
-regression_resnet) and ``nearest_neighbour`` (nearest_neighbour_alexnet, nearest_neighbour_resnet).
+force_lookup), ``physics_oracle`` and ``scene_features`` (the two ceilings); the paper's Table 1 baselines
+``regression`` (regression_alexnet, regression_resnet) and ``nearest_neighbour`` (nearest_neighbour_alexnet,
+nearest_neighbour_resnet).
 """
 
-from baselines import cnn_rnn, feedback_net, physics_oracle, rules  # noqa: F401  (importing a model module registers its models)
+# importing a model module registers its models
+from baselines import cnn_rnn, feedback_net, physics_oracle, rules  # noqa: F401  (the paper's networks, the rules)
 from baselines import nearest_neighbour, regression  # noqa: F401  (the Table 1 baselines)
+from baselines import scene_features  # noqa: F401  (a ceiling: learned on ground-truth geometry)

@@ -50,10 +50,15 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmark.data.format import sha256_file
-from benchmark.errors import CheckpointError, ConfigError
-from benchmark.files.atomic import atomic_path
+from benchmark.data.format import labels_of, load_manifest, sha256_file
+from benchmark.depth.predicted import DepthRun, load_depth_model
+from benchmark.errors import CheckpointError, ConfigError, ForSceneError
+from benchmark.files.atomic import atomic_path, write_json
+from benchmark.inputs.batch import make_model_inputs
+from benchmark.inputs.cache import InputCache
+from benchmark.inputs.datamodule import PushSplit
 from benchmark.registry import register_rule
+from benchmark.train.recipe import load_checkpoint, needs_depth
 
 METHODS = ("multihash", "flat", "cosine")
 INDEX_FILE = "neighbours.faissbin"  # the IndexBinaryMultiHash (codes included)
@@ -321,11 +326,6 @@ def push_features(model, config, data_dir, table, batch_size: int = EMBED_BATCH,
     ``benchmark.depth.predicted.DepthRun`` of that run; CheckpointError when it is not given or is another run)."""
     import torch
 
-    from benchmark.inputs.batch import make_model_inputs
-    from benchmark.inputs.cache import InputCache
-    from benchmark.inputs.datamodule import PushSplit
-    from benchmark.train.recipe import needs_depth
-
     depth = needs_depth(config.model)
     cache = InputCache(data_dir, config.size).ensure()
     if depth and config.depth == "predicted":  # the depth its run read, not the sensor's
@@ -359,7 +359,6 @@ def _log(message: str) -> None:
 
 def _reads_predicted_depth(config) -> bool:
     """Whether the network of run config ``config`` reads depth and was trained on a depth run's predictions."""
-    from benchmark.train.recipe import needs_depth
 
     return needs_depth(config.model) and config.depth == "predicted"
 
@@ -371,8 +370,6 @@ def _run_dir(run) -> Path | None:
 
 def _checksum_of(data) -> str | None:
     """The checksum of the dataset folder ``data`` (a checkpoint's config.data), None if it cannot be read."""
-    from benchmark.data.format import load_manifest
-    from benchmark.errors import ForSceneError
 
     try:
         return load_manifest(data)["checksum"] if data else None
@@ -425,7 +422,6 @@ class NearestNeighbour:
         """``config.model_kwargs`` with ``features_from`` resolved to the best checkpoint of a finished
         ``feature_model`` run on this dataset, and ``features_run`` set; a CheckpointError naming the value if
         there is none, or it is another tower, another dataset or another ``held_out``."""
-        from benchmark.train.recipe import load_checkpoint, needs_depth
 
         kwargs = dict(config.model_kwargs)
         source, checksum = kwargs.get("features_from"), manifest["checksum"]
@@ -524,8 +520,6 @@ class NearestNeighbour:
 
     # -- fit and predict
     def _feature_network(self):
-        from benchmark.train.recipe import load_checkpoint
-
         if self._model is None:
             if self.features_from is None or not Path(str(self.features_from)).is_file():
                 raise CheckpointError(f"{self.name}: features_from={self.features_from!r} is not a checkpoint file "
@@ -548,8 +542,6 @@ class NearestNeighbour:
                 raise CheckpointError(f"{self.name}: features_depth_from={self.features_depth_from} but the feature "
                                       f"network {self.features_from} was not trained on predicted depth")
             return None
-        from benchmark.data.format import load_manifest
-        from benchmark.depth.predicted import DepthRun, load_depth_model
 
         if self.features_depth_from is None:
             raise CheckpointError(f"{self.name}: the feature network {self.features_from} was trained on the predicted "
@@ -569,8 +561,6 @@ class NearestNeighbour:
         return push_features(model, config, self.data_dir, table, self.batch_size, self._depth_run)
 
     def fit(self, train) -> NearestNeighbour:
-        from benchmark.data.format import labels_of
-
         features = self.embed(train)  # (N, D)
         self.feature_dim = int(features.shape[1])
         self.index = HashedNeighbours.fit(features, labels_of(train), self.nhash, self.b, self.nflip,
@@ -611,7 +601,6 @@ class NearestNeighbour:
     def save(self, folder) -> list[Path]:
         """The index files and ``neighbours.json`` (:meth:`state` and the model name) into ``folder``; the
         paths written."""
-        from benchmark.files.atomic import write_json
 
         folder = self.index.save(folder)
         written = [folder / INDEX_FILE] + ([folder / COSINE_FILE] if self.index.cosine is not None else [])
@@ -622,8 +611,6 @@ class NearestNeighbour:
         """(predictor, the feature network's run config) of a saved run's ``model/`` folder: its index and the
         feature checkpoint named in ``neighbours.json``, checked against the recorded SHA-256."""
         import json
-
-        from benchmark.train.recipe import load_checkpoint
 
         folder = Path(folder)
         path = folder / FEATURES_FILE

@@ -25,10 +25,14 @@ from pathlib import Path
 import numpy as np
 
 from benchmark.data.format import check_simulator
+from benchmark.eval.metrics import evaluate
 from benchmark.labels.directions import SEQUENCE_LENGTH, label_sequence
 from benchmark.registry import register_rule
+from benchmark.scenes.model import load_scene
+from benchmark.scenes.splits import stable_hash
 from benchmark.sim.noise import Noise, carry_point
 from benchmark.sim.noise import perturb_scene as _perturb
+from benchmark.sim.physics import PhysicsConfig, Simulator
 
 DEFAULT_NOISE_M = 0.02
 DEFAULT_NOISE_YAW_DEG = 3.0
@@ -44,9 +48,6 @@ def perturb_scene(scene, rng: np.random.Generator, noise: float, yaw_deg: float,
 def simulate_scene_pushes(job: tuple) -> tuple[list[int], np.ndarray]:
     """One scene: (row indices, (n, 6) labels) of its pushes re-simulated under one noise draw."""
     (scene_json, rows, object_ids, points, impulses, physics, labels_cfg, seed, scene_key, noise) = job
-    from benchmark.scenes.model import load_scene
-    from benchmark.scenes.splits import stable_hash
-    from benchmark.sim.physics import PhysicsConfig, Simulator
 
     scene = load_scene(scene_json)
     noise_m, yaw_deg, size = noise
@@ -113,7 +114,6 @@ class PhysicsOracle:
         """Exact accuracy at each centre noise level of ``noise_curve`` (yaw and size noise scaled with it).
 
         ``known``: {noise tuple: predictions of ``table``} already made (not simulated again)."""
-        from benchmark.eval.metrics import evaluate
 
         out = {}
         for n in self.noise_curve:

@@ -14,8 +14,9 @@ sweep parents are not runs of a method. Then:
   ``physics_oracle · noise=0``). Per (method, seed) the newest run counts.
 * **Numbers.** Test %, mean ± std (``ddof=1``) over the runs (seeds), and their count, of ``exact``,
   ``exact_moving``, ``edit_1`` (edit distance <= 1) and ``knear_1``.
-* **Significance.** The best row is the highest mean ``exact`` that is not a ceiling (the physics oracle); each
-  other row is compared with it on the same test pushes by a paired bootstrap
+* **Significance.** The best row is the highest mean ``exact`` that is not a ceiling (``physics_oracle``,
+  ``scene_features``: a rule registered as ``"ceiling: ..."``); each other row is compared with it on the same
+  test pushes by a paired bootstrap
   (:func:`benchmark.eval.significance.paired_bootstrap`, 10,000 resamples, seed 0) of per-push exact
   correctness, averaged over a method's runs, read from each run's ``predictions/test_predictions.parquet``.
 * **Paper numbers** (``benchmark/reference.yaml``, package data): beside the model of the same name, marked as
@@ -49,6 +50,17 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmark.data.format import FORMAT_VERSION, LABEL_COLUMNS
+from benchmark.errors import ForSceneError, UnknownModelError, UserError
+from benchmark.eval.figures import _plt, _save
+from benchmark.eval.metrics import EDIT_KS, KNEAR_KS
+from benchmark.eval.predictions import PRED_COLUMNS
+from benchmark.eval.significance import N_BOOT, paired_bootstrap
+from benchmark.files.atomic import write_text
+from benchmark.labels.directions import terminate
+from benchmark.registry import model_entry
+from benchmark.sweep import PAPER_HELD_OUT, SWEEP_PARENT_TAG, config_params, run_params
+from benchmark.train.config import resolve_config
 from benchmark.train.protocol import JOINS_ANY, REFERENCE_PROTOCOL, protocol_of_run
 
 EXPERIMENT = "forscene-bench"
@@ -132,9 +144,6 @@ def _paged(client, experiment_ids, query: str):
 
 @functools.cache
 def _model_kind(model: str) -> str:
-    from benchmark.errors import UnknownModelError
-    from benchmark.registry import model_entry
-
     try:
         entry = model_entry(model)
     except UnknownModelError:
@@ -148,9 +157,6 @@ def _model_kind(model: str) -> str:
 @functools.cache
 def _profile_defaults(model: str, profile: str) -> dict | None:
     """The comparable params of ``model`` under ``profile`` with no overrides, or None if it cannot be resolved."""
-    from benchmark.errors import ForSceneError
-    from benchmark.sweep import config_params
-    from benchmark.train.config import resolve_config
 
     try:
         return config_params(resolve_config(model, profile))
@@ -160,7 +166,6 @@ def _profile_defaults(model: str, profile: str) -> dict | None:
 
 def method_of(model: str, profile: str, params: dict, kind: str) -> tuple[tuple, str]:
     """(the method's key, its label) of a run (see the module docstring)."""
-    from benchmark.sweep import run_params
 
     if kind == "submission":
         return ("submission", model), f"{model} (submission)"
@@ -193,8 +198,6 @@ def _short(value: str) -> str:
 def collect(uri: str, experiment: str = EXPERIMENT) -> list[Record]:
     """Every finished run with test metrics in the store, newest first."""
     from mlflow.tracking import MlflowClient
-
-    from benchmark.sweep import SWEEP_PARENT_TAG
 
     client = MlflowClient(tracking_uri=uri)
     exp = client.get_experiment_by_name(experiment)
@@ -279,10 +282,6 @@ def exact_by_push(record: Record):
     """Per-push exact correctness of a run, a pandas Series of bool indexed by push_id; None without predictions."""
     import pandas as pd
 
-    from benchmark.data.format import LABEL_COLUMNS
-    from benchmark.eval.predictions import PRED_COLUMNS
-    from benchmark.labels.directions import terminate
-
     path = predictions_path(record)
     if path is None:
         return None
@@ -336,8 +335,6 @@ def load_reference(path=None) -> dict:
     the file when it is not there (a wrong ``--reference``, or an install that left out the package data)."""
     import yaml
 
-    from benchmark.errors import UserError
-
     source = Path(path) if path else reference_file()
     if not source.is_file():
         why = "no such file" if path else "not installed with the package (package data of benchmark, pyproject.toml)"
@@ -383,7 +380,6 @@ class Group:
 def paired_test(base, other, rng_seed: int = 0, n_boot: int | None = None) -> dict | None:
     """The paired bootstrap of ``mean(other) - mean(base)`` over the pushes both per-push Series score
     (:func:`seed_share_by_push`), or None when either is missing or they share no push."""
-    from benchmark.eval.significance import N_BOOT, paired_bootstrap
 
     if base is None or other is None:
         return None
@@ -397,7 +393,6 @@ def paired_test(base, other, rng_seed: int = 0, n_boot: int | None = None) -> di
 def zoo_table(records: list[Record], reference: dict, rng_seed: int = 0, n_boot: int | None = None):
     """One row per method (all-seen runs): mean and std (%) per column, runs, Δ exact to the best and p."""
     import pandas as pd
-
 
     by_method: dict[tuple, list[Record]] = {}
     for r in records:
@@ -488,7 +483,6 @@ def held_out_table(records: list[Record], label: str, reference: dict):
     if not held:
         return None
     seen = [r for r in runs if r.held_out is None]
-    from benchmark.sweep import PAPER_HELD_OUT
 
     paper = (reference.get("table2_held_out_alexnet") or {}) if runs[0].model == "alexnet" else {}  # AlexNet only
     rows = []
@@ -528,7 +522,6 @@ def build(records: list[Record], reference: dict, n_boot: int | None = None) -> 
     """The groups, current format first: one per dataset ID and format version, and within a dataset one per
     networks' protocol (the reference protocol first; rules and submissions sit in each). In each group the
     main table holds the registered methods; ablations and probes (``Record.variant``) go to its variants table."""
-    from benchmark.data.format import FORMAT_VERSION
 
     records = newest_per_seed(records)
     datasets: dict[tuple, list[Record]] = {}
@@ -566,7 +559,6 @@ def variants_table(variants: list[Record], main: list[Record], rng_seed: int = 0
     std %), and the difference in exact to its registered method on the same pushes with the paired bootstrap's
     95% interval (``-`` where that method has no runs here)."""
     import pandas as pd
-
 
     by_label: dict[str, list[Record]] = {}
     for r in variants:
@@ -704,8 +696,6 @@ def headline_text(groups: list[Group], source: str) -> str:
 
 def update_readme(path, block: str) -> Path:
     """Replace the headline block of the Markdown file ``path`` (between its two marker lines) with ``block``."""
-    from benchmark.errors import UserError
-    from benchmark.files.atomic import write_text
 
     path = Path(path)
     try:
@@ -869,9 +859,6 @@ def write_outputs(groups: list[Group], out_dir, reference: dict, uri: str) -> li
     the paths written."""
     import pandas as pd
 
-    from benchmark.data.format import FORMAT_VERSION
-    from benchmark.files.atomic import write_text
-
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
@@ -966,8 +953,6 @@ def _public_uri(uri: str) -> str:
 def write_plots(g: Group, folder) -> list[Path]:
     """Bars with error bars (exact, exact_moving per method), the relaxed criteria of every method overlaid
     (k-nearest and edit distance), and per held-out method its per-category bars."""
-    from benchmark.eval.figures import _plt, _save
-    from benchmark.eval.metrics import EDIT_KS, KNEAR_KS
 
     if g.zoo is None or g.zoo.empty:
         return []
@@ -1033,7 +1018,6 @@ def write_plots(g: Group, folder) -> list[Path]:
 
 def _relaxed(g: Group) -> dict:
     """label -> ({knear_k / edit_k: mean %}, {...: std %}) of each all-seen method."""
-    from benchmark.eval.metrics import EDIT_KS, KNEAR_KS
 
     keys = [f"knear_{k}" for k in KNEAR_KS] + [f"edit_{k}" for k in EDIT_KS]
     out = {}
@@ -1051,8 +1035,6 @@ def read_expected(expected_csv):
     """The expected-numbers file as a DataFrame, every row checked (UserError naming the file, line and field):
     read before any output is written."""
     import pandas as pd
-
-    from benchmark.errors import UserError
 
     path = Path(expected_csv)
     try:

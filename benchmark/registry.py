@@ -41,6 +41,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
+
 from benchmark.errors import UnknownModelError
 
 INPUT_CHANNELS = {"rgb": 3, "mask": 1, "depth": 1, "force_image": 3,  # channels of each named input

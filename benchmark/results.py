@@ -32,8 +32,15 @@ from pathlib import Path
 import numpy as np
 
 from benchmark.data.format import dataset_key, labels_of, load_manifest, load_pushes
-from benchmark.errors import UserError
+from benchmark.data.verify import verify_dataset
+from benchmark.errors import ForSceneError, UserError
+from benchmark.eval.metrics import evaluate
+from benchmark.eval.outcomes import evaluation_inputs
+from benchmark.eval.predictions import match_predictions
+from benchmark.eval.rules import fit_predict
 from benchmark.files.atomic import atomic_path, write_json
+from benchmark.leaderboard import Record, method_of, predictions_path
+from benchmark.train.config import RunConfig
 from benchmark.train.protocol import protocol_of_run
 
 RESULTS_FORMAT = "forscene-result/1"
@@ -41,7 +48,10 @@ TOLERANCE = 1e-9  # a re-scored fraction must equal the recorded one to rounding
 RECORD_TAGS = ("hardware", "package.version", "git.commit", "forscene.profile", "hardware.accelerator", "hardware.cpu",
                "hardware.threads", "hardware.platform", "forscene.protocol", "forscene.selection",
                "forscene.test_time_augmentation", "forscene.submission")
-NOT_RERUN = ("nearest_neighbour",)  # rules that read a trained network's features: re-scored, not re-fitted
+# Rules re-scored but not re-fitted by --rerun-rules: the nearest neighbours read a trained network's features;
+# scene_features is a learned model (gradient-boosted trees) whose bit-identical re-fit on another CPU nothing
+# promises (on one machine it is: tests/test_scene_features.py; 1 and 2 threads gave the same 10,626 predictions).
+NOT_RERUN = ("nearest_neighbour", "scene_features")
 
 
 def method_folder(label: str) -> str:
@@ -69,8 +79,6 @@ def export_records(records: list, root, *, config_of=None) -> list[Path]:
     ``config_of(record) -> dict | None`` gives the run's config (default: ``config.yaml`` in its run folder).
     UserError naming the run when its predictions cannot be found (a record without them cannot be checked)."""
     import pandas as pd
-
-    from benchmark.leaderboard import predictions_path
 
     config_of = config_of or _run_config
     written = []
@@ -104,8 +112,6 @@ def export_records(records: list, root, *, config_of=None) -> list[Path]:
 
 def _count_parameters(config: dict) -> int | None:
     """The trainable parameters of the network ``config`` builds (no weights loaded)."""
-    from benchmark.errors import ForSceneError
-    from benchmark.train.config import RunConfig
     from benchmark.train.recipe import build_model
 
     try:
@@ -134,7 +140,6 @@ def _json_safe(metrics: dict) -> dict:
 def load_records(root) -> list:
     """Every record under ``root`` as a leaderboard Record (its predictions beside it); UserError naming a file
     that is not a record of this format."""
-    from benchmark.leaderboard import Record, method_of
 
     root = Path(root)
     if not root.is_dir():
@@ -175,11 +180,6 @@ def rescore(records: list, data_dir, *, rerun_rules: bool = False, verify: bool 
     A failure names the record file and what differs. No record of the dataset's ID is a failure too: a fresh
     build that does not reproduce the reference dataset ID has nothing to be checked against."""
     import pandas as pd
-
-    from benchmark.data.verify import verify_dataset
-    from benchmark.eval.metrics import evaluate
-    from benchmark.eval.outcomes import evaluation_inputs
-    from benchmark.eval.predictions import match_predictions
 
     data_dir = Path(data_dir)
     manifest = verify_dataset(data_dir) if verify else load_manifest(data_dir)
@@ -234,7 +234,6 @@ def _pct(v) -> str:
 
 def _rerun(where: str, r, table, test, committed: np.ndarray, data_dir: Path) -> list[str]:
     """Fit the rule again as its run did and compare its predictions with the committed ones, push by push."""
-    from benchmark.eval.rules import fit_predict
 
     config = r.config or {}
     splits = config.get("train_splits") or ["train"]

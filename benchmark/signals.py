@@ -20,6 +20,8 @@ import threading
 from collections.abc import Iterator
 from pathlib import Path
 
+from benchmark.files.atomic import atomic_path
+
 SIGNALS = (signal.SIGTERM, signal.SIGINT)
 
 _pending: int | None = None  # the signal a training loop has been asked to stop for
@@ -83,8 +85,6 @@ def stop_on_signal(last_checkpoint: str | Path):
     ``last_checkpoint`` is written atomically (``files.atomic``); during validation it stops at the end of the
     current batch without a checkpoint (the last periodic one stands)."""
     import pytorch_lightning as pl
-
-    from benchmark.files.atomic import atomic_path
 
     class StopOnSignal(pl.Callback):
         def on_train_start(self, trainer, pl_module) -> None:

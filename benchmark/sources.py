@@ -13,7 +13,9 @@ from typing import Protocol
 import numpy as np
 
 from benchmark.scenes.model import SceneImages
+from benchmark.scenes.procedural import ProceduralConfig, generate_scene
 from benchmark.scenes.splits import PROCEDURAL_BLOCK, block_split
+from benchmark.sim.render import Renderer
 
 
 class SceneSource(Protocol):
@@ -34,8 +36,6 @@ class ProceduralSource:
     name = "procedural"
 
     def __init__(self, scenes: int, config=None, split_block: dict | None = None):
-        from benchmark.scenes.procedural import ProceduralConfig
-
         self.scenes = scenes
         self.config = config or ProceduralConfig()
         self.split_block = dict(PROCEDURAL_BLOCK if split_block is None else split_block)  # scenes per split per block
@@ -48,9 +48,6 @@ class ProceduralSource:
         return [f"proc-{i:06d}" for i in range(self.scenes)]
 
     def load(self, scene_id: str, rng: np.random.Generator) -> SceneImages:
-        from benchmark.scenes.procedural import generate_scene
-        from benchmark.sim.render import Renderer
-
         if self._renderer is None:  # one renderer (and its textures) per worker process
             self._renderer = Renderer()
         scene_rng, render_rng = rng.spawn(2)

@@ -25,6 +25,12 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+from benchmark import __version__
+from benchmark.console import quiet_backends
+from benchmark.data.format import dataset_key, load_manifest, load_pushes, sha256_file
+from benchmark.errors import UserError
+from benchmark.eval.predictions import match_predictions, read_predictions, score_predictions, write_predictions
+from benchmark.registry import list_models
 from benchmark.train.protocol import SUBMITTED, Protocol
 
 RECOMMENDED_META = ("method", "authors", "contact", "package_version", "external_data", "tuned_on", "seeds",
@@ -49,8 +55,6 @@ def read_meta(path) -> dict:
     """A meta.yaml as a mapping; UserError when it is not one."""
     import yaml
 
-    from benchmark.errors import UserError
-
     path = Path(path)
     try:
         meta = yaml.safe_load(path.read_text())
@@ -68,7 +72,6 @@ def read_meta(path) -> dict:
 def _check_meta_size(meta: dict, path) -> None:
     """UserError naming the key when a meta value is longer than META_VALUE_MAX characters or spans lines,
     or when all values together pass META_TOTAL_MAX (YAML aliases can expand a small file enormously)."""
-    from benchmark.errors import UserError
 
     total = 0
     stack = [("", meta)]
@@ -93,9 +96,6 @@ def _check_meta_size(meta: dict, path) -> None:
 
 
 def check_name(name: str) -> None:
-    from benchmark.errors import UserError
-    from benchmark.registry import list_models
-
     if not isinstance(name, str) or not NAME.fullmatch(name):
         raise UserError(f"--name {name!r}: 1-64 letters, digits, '_', '.', '+', '-', starting with a letter or digit")
     if name in list_models():
@@ -105,11 +105,7 @@ def check_name(name: str) -> None:
 def submit(data, predictions, name: str, *, meta_path=None, seed: int = 0, tracking_uri: str | None = None,
            runs_dir="runs", verify: bool = True) -> tuple[str, dict, bool]:
     """Score and record a submission: (run id, test metrics, whether a new run was recorded)."""
-    from benchmark import __version__
-    from benchmark.data.format import dataset_key, load_pushes, sha256_file
-    from benchmark.eval.predictions import match_predictions, read_predictions, score_predictions, write_predictions
     from benchmark.tracking import Tracker, check_tracking_uri, git_commit, resolve_tracking_uri
-    from benchmark.console import quiet_backends
 
     check_name(name)
     uri = resolve_tracking_uri(tracking_uri, runs_dir)
@@ -117,7 +113,6 @@ def submit(data, predictions, name: str, *, meta_path=None, seed: int = 0, track
     meta = read_meta(meta_path) if meta_path else {}
     data, predictions = Path(data), Path(predictions)
     scores = score_predictions(data, predictions, verify=verify)  # PredictionsError / DatasetError name the problem
-    from benchmark.data.format import load_manifest
 
     manifest = load_manifest(data)
     file_sha = sha256_file(predictions)

@@ -41,7 +41,10 @@ import json
 from dataclasses import dataclass, field
 
 from benchmark import console
-from benchmark.train.config import RunConfig, flat_params
+from benchmark.data.format import dataset_key, load_manifest, load_pushes
+from benchmark.errors import CheckpointError
+from benchmark.registry import model_entry
+from benchmark.train.config import RunConfig, flat_params, resolve_config
 
 PAPER_HELD_OUT = ("chair", "table", "desk", "pillow", "sofa_chair", "sofa", "bed", "box", "garbage_bin", "shelf")
 IGNORED_PARAMS = ("data", "verify")  # params that do not make a configuration different
@@ -90,7 +93,6 @@ def resolved_config(config: RunConfig, tracker, manifest: dict) -> RunConfig:
     -> the id of the depth run it reads. What the run would refuse (no feature run, no depth run) is raised here."""
     import copy
 
-    from benchmark.registry import model_entry
     from benchmark.train.recipe import needs_depth
 
     entry, out = model_entry(config.model), copy.deepcopy(config)
@@ -107,7 +109,6 @@ def resolved_config(config: RunConfig, tracker, manifest: dict) -> RunConfig:
 def matching_runs(client, experiment_id: str, config: RunConfig, checksum: str) -> list:
     """Runs of ``config`` (resolved: :func:`resolved_config`) on the dataset ``checksum``, newest first (any
     status)."""
-    from benchmark.registry import model_entry
 
     kind = model_entry(config.model).kind
     query = f"tags.`forscene.model` = '{config.model}' and tags.`dataset.id` = '{checksum}'"
@@ -140,9 +141,6 @@ def run_one(config: RunConfig, *, tracking_uri: str, runs_dir="runs", sweep_id: 
 
     ``config.data`` must name the dataset folder (``train.prepare.ensure_dataset``). Returns an :class:`Outcome` (the
     run id and what happened); an exception of the run propagates after its run is tagged as the sweep's child."""
-    from benchmark.data.format import dataset_key, load_manifest
-    from benchmark.errors import CheckpointError
-    from benchmark.registry import model_entry
     from benchmark.tracking import Tracker
     from benchmark.train.run import run_experiment
 
@@ -191,7 +189,6 @@ def _tag_child(client, run_id: str, sweep_id: str, parent_run_id: str | None) ->
 
 def grid_configs(models, seeds, *, profile: str, data: str, sets=(), overrides: dict | None = None) -> list[RunConfig]:
     """One resolved config per (model, seed), models outer."""
-    from benchmark.train.config import resolve_config
 
     return [resolve_config(m, profile, {**(overrides or {}), "seed": s, "data": data}, sets)
             for m in models for s in seeds]
@@ -218,8 +215,6 @@ def held_out_plan(table, categories, train_splits=("train",)) -> tuple[list[str]
 def held_out_configs(model: str, categories, seeds, *, profile: str, data: str, sets=(),
                      overrides: dict | None = None) -> tuple[list[RunConfig], dict[str, str]]:
     """(configs: per seed, every kept category held out then the all-seen run; skipped categories with why)."""
-    from benchmark.data.format import load_pushes
-    from benchmark.train.config import resolve_config
 
     base = resolve_config(model, profile, {**(overrides or {}), "data": data}, sets)
     keep, skipped = held_out_plan(load_pushes(data), categories, base.train_splits)
@@ -270,7 +265,6 @@ def run_sweep(kind: str, configs: list[RunConfig], spec: dict, *, tracking_uri: 
 
     ``spec``: what the sweep is (its id is its hash); ``dataset_checksum`` is added. A failing config is
     reported and the others still run; Ctrl-C stops the sweep (the parent is marked KILLED)."""
-    from benchmark.data.format import dataset_key, load_manifest
     from benchmark.tracking import Tracker
 
     spec = {"kind": kind, **spec, "dataset_checksum": dataset_key(load_manifest(configs[0].data)) if configs else ""}

@@ -30,6 +30,10 @@ from pathlib import Path
 
 import pytorch_lightning as pl
 
+from benchmark.data.format import dataset_key
+from benchmark.errors import UserError
+from benchmark.files.atomic import check_output_folder
+
 EXPERIMENT = "forscene-bench"
 DEFAULT_RUNS_DIR = "runs"
 RESUMABLE = ("RUNNING", "FAILED", "KILLED")  # statuses of runs that did not finish
@@ -56,8 +60,6 @@ def _check_driver(uri: str, scheme: str) -> None:
     """UserError naming the URI and the package when the database driver its scheme needs is not installed."""
     import importlib.util
 
-    from benchmark.errors import UserError
-
     module, extra = DRIVERS.get(scheme, (None, None))
     if module is not None and importlib.util.find_spec(module) is None:
         how = (f"pip install -c constraints.txt -e '.[{extra}]'" if extra else f"install the Python package of "
@@ -82,8 +84,6 @@ def _check_mlflow_server(uri: str, timeout: float) -> None:
     web server that is not an MLflow tracking server answers 404 there."""
     import urllib.error
     import urllib.request
-
-    from benchmark.errors import UserError
 
     url = uri.rstrip("/") + "/health"
     try:
@@ -110,9 +110,6 @@ def check_tracking_uri(uri: str, runs_dir: str | os.PathLike = DEFAULT_RUNS_DIR,
     Nothing is created: folders are probed with a temporary file that is removed (``files.atomic``)."""
     import socket
     from urllib.parse import urlparse
-
-    from benchmark.errors import UserError
-    from benchmark.files.atomic import check_output_folder
 
     check_output_folder(runs_dir, "--runs-dir")
     parsed = urlparse(uri)
@@ -350,8 +347,6 @@ class Tracker:
         from mlflow.data.dataset_source_registry import resolve_dataset_source
         from mlflow.data.meta_dataset import MetaDataset
         from mlflow.entities import DatasetInput, InputTag
-
-        from benchmark.data.format import dataset_key
 
         with warnings.catch_warnings():  # "can be interpreted in multiple ways": a local folder, either way
             warnings.simplefilter("ignore", UserWarning)

@@ -134,3 +134,32 @@ def test_no_stage_imports_a_later_stage(graph):
     later = sorted(f"{m} (stage {stage_of(m)}) imports {x} (stage {stage_of(x)})"
                    for m, deps in graph.items() for x in deps if stage_of(x) > stage_of(m))
     assert later == []
+
+
+def test_own_modules_are_imported_at_the_top_unless_that_would_make_a_light_module_heavy():
+    """A function-level import of the project's own module is there only to keep its file light: the file imports
+    no heavy backend at module level (transitively; for the command modules numpy counts as heavy, since
+    ``--help`` imports them all) and the target does. ``experiments/hoist_imports.py`` moves the others up."""
+    import sys
+
+    sys.path.insert(0, str(REPO / "experiments"))
+    try:
+        import hoist_imports as h
+    finally:
+        sys.path.pop(0)
+    mods = h.module_files()
+    heavy = h.heavy_modules(mods)
+    h.HEAVY.add("numpy")
+    try:
+        heavy_for_cli = h.heavy_modules(mods)
+    finally:
+        h.HEAVY.discard("numpy")
+    needless = []
+    for name, path in mods.items():
+        strict = heavy_for_cli if name.startswith("benchmark.cli") else heavy
+        tree = ast.parse(path.read_text())
+        for fn, node in h.function_imports(tree):
+            targets = [h._target(node, a, mods) for a in node.names]
+            if name in strict or not any(t in strict for t in targets):
+                needless.append(f"{path.relative_to(REPO)}:{node.lineno} ({fn.name}) imports {', '.join(targets)}")
+    assert not needless, "move these to the top of their file:\n" + "\n".join(needless)

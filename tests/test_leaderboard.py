@@ -356,7 +356,7 @@ def test_the_events_table_gives_each_subset_per_method_mean_and_std(tmp_path):
     [g] = build(records, {}, n_boot=100)
     assert list(g.events["method"]) == list(g.zoo["method"]) == ["b_ceiling", "c_method", "a_floor"]
     ev = g.events.set_index("method")
-    assert set(c.split("/exact")[0] for c in ev.columns if "/exact" in c) == {"event/fell", "event/touched_wall"}
+    assert {c.split("/exact")[0] for c in ev.columns if "/exact" in c} == {"event/fell", "event/touched_wall"}
     assert ev.loc["c_method", "event/fell/exact_mean"] == pytest.approx(100 / 6)
     assert ev.loc["c_method", "event/fell/exact_std"] == pytest.approx(np.std([100 / 3, 0.0], ddof=1))
     assert ev.loc["c_method", "event/touched_wall/exact_mean"] == pytest.approx(62.5)

@@ -10,11 +10,13 @@ from __future__ import annotations
 import argparse
 import sys
 
+from benchmark import __version__
 from benchmark.cli import data as cli_data
 from benchmark.cli import depth as cli_depth
 from benchmark.cli import results as cli_results
 from benchmark.cli import train as cli_train
 from benchmark.errors import ForSceneError
+from benchmark.signals import Interrupted, handle_signals
 
 EXIT_USAGE = 2
 
@@ -38,8 +40,6 @@ def _every_parser(parser: argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from benchmark import __version__
-
     parser = argparse.ArgumentParser(
         prog="forscene-bench",
         description="Benchmark for predicting the effect of forces on objects in images (ForScene).",
@@ -86,8 +86,6 @@ def _find(parser: argparse.ArgumentParser, words: list[str]) -> argparse.Argumen
 
 
 def main(argv: list[str] | None = None) -> int:
-    from benchmark.signals import Interrupted, handle_signals
-
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -7,15 +7,15 @@ from __future__ import annotations
 
 import json
 
+from benchmark.cli import sunrgbd as cli_sunrgbd
 from benchmark.cli.args import add_quiet, parse_vector
 from benchmark.errors import UserError
+from benchmark.files.atomic import check_output_folder
 
 
 def check_png_out(path, option: str) -> None:
     """UserError unless ``path`` names a PNG (``.png``) in a folder that is (or can be made) writable."""
     from pathlib import Path
-
-    from benchmark.files.atomic import check_output_folder
 
     path = Path(path)
     if path.suffix.lower() != ".png":
@@ -27,8 +27,6 @@ def check_png_out(path, option: str) -> None:
 
 def cmd_data_build(args) -> int:
     from benchmark.data.build import DEFAULT_PRESET, PRESETS, BuildConfig, WriterSettings, build_dataset
-
-    from benchmark.files.atomic import check_output_folder
 
     if args.scenes is not None and args.scenes < 1:
         raise UserError(f"--scenes: must be a positive integer, got {args.scenes}")
@@ -294,7 +292,6 @@ def add_parsers(sub) -> None:
     s.add_argument("--sample", required=True, help="a push_id or a row number")
     s.add_argument("--out", required=True, help="output PNG")
     s.set_defaults(func=cmd_data_show)
-    from benchmark.cli import sunrgbd as cli_sunrgbd
 
     cli_sunrgbd.add_parsers(dsub)
 

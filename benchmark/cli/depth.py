@@ -9,10 +9,10 @@ Import-light: torch, Lightning and MLflow are imported inside the command.
 
 from __future__ import annotations
 
+from benchmark.cli.args import add_quiet
+
 
 def add_parsers(sub) -> None:
-    from benchmark.cli.args import add_quiet
-
     d = sub.add_parser("depth", help="the monocular depth network the _depth models read with depth=predicted",
                        description="Depth estimated from the single RGB image, as the paper's '+ Depth' rows use it.")
     kinds = d.add_subparsers(dest="depth_command", required=True, metavar="{train}")

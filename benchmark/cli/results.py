@@ -15,6 +15,9 @@ import argparse
 
 from benchmark.cli.args import add_quiet
 from benchmark.errors import UserError
+from benchmark.files.atomic import check_output_folder
+from benchmark.liveness import reap_dead_runs
+from benchmark.registry import model_entry
 
 EXIT_FAILED = 1  # a sweep run failed, or --check found a regression
 
@@ -147,7 +150,6 @@ def _dataset(args, model: str) -> str:
     """The dataset folder of the sweep (the default one is built on first use), resolved once for every run."""
     from benchmark.data.format import load_pushes
     from benchmark.inputs.config import split_tables
-    from benchmark.registry import model_entry
     from benchmark.train.config import resolve_config
     from benchmark.train.prepare import ensure_dataset
 
@@ -182,7 +184,6 @@ def _uri(args) -> str:
 def _reap(args) -> None:
     """RUNNING runs whose process died (their lock file is not held, ``benchmark.liveness``) marked FAILED before
     the store is read: a sweep then resumes them, the leaderboard does not wait for them."""
-    from benchmark.liveness import reap_dead_runs
 
     reap_dead_runs(_uri(args), args.runs_dir, found_by=f"forscene-bench {args.command}")
 
@@ -235,8 +236,6 @@ def cmd_sweep_held_out(args) -> int:
 
 def cmd_leaderboard(args) -> int:
     from benchmark.leaderboard import check, make_leaderboard, markdown_table, zoo_display
-
-    from benchmark.files.atomic import check_output_folder
 
     check_output_folder(args.out, "--out")  # a file, a path under a file, a read-only folder: before anything
     checksum = None

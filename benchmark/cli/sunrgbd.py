@@ -9,6 +9,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from benchmark.errors import SunRgbdError, UserError
+from benchmark.files.atomic import check_output_folder
+
 HELP = "write procedural scenes in the SUN RGB-D folder layout (image/, depth/, annotation3Dfinal/, ...)"
 DESCRIPTION = """\
 Write scenes in the SUN RGB-D folder layout under ROOT/<source>/<scene_id>/: image/<id>.jpg, depth/<id>.png
@@ -43,7 +46,6 @@ def _scenes_from_dataset(folder: Path):
     import numpy as np
 
     from benchmark.data.format import load_manifest, read_shard_metadata
-    from benchmark.errors import SunRgbdError
     from benchmark.files.images import read_depth, read_rgb
     from benchmark.scenes.model import load_scene
 
@@ -78,7 +80,6 @@ def _scenes_generated(n: int, seed: int):
 
 def _check_targets(folders: list[Path], overwrite: bool) -> None:
     """Before anything is written: no two scenes share a folder, and none exists unless ``overwrite``."""
-    from benchmark.errors import SunRgbdError
 
     seen: set[Path] = set()
     for folder in folders:
@@ -90,8 +91,6 @@ def _check_targets(folders: list[Path], overwrite: bool) -> None:
 
 
 def cmd_export_sunrgbd(args) -> int:
-    from benchmark.errors import UserError
-    from benchmark.files.atomic import check_output_folder
     from benchmark.scenes.sunrgbd.export import export_folder, export_scene
 
     target = Path(args.scenes)

@@ -13,10 +13,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from benchmark.cli.args import add_quiet, parse_vector
+from benchmark.cli.data import check_png_out
+from benchmark.errors import CheckpointError, QueryError
+
 
 def add_parsers(sub) -> None:
-    from benchmark.cli.args import add_quiet
-
     r = sub.add_parser("run", help="train a model, test it, log everything to MLflow",
                        description="Train a registered model on a dataset (the default one is built on first use), "
                                    "test it under the paper's criteria and record the run in MLflow.")
@@ -134,9 +136,6 @@ def cmd_evaluate(args) -> int:
 
 
 def _parse_box(text: str) -> list[float]:
-    from benchmark.cli.args import parse_vector
-    from benchmark.errors import QueryError
-
     x0, y0, x1, y1 = parse_vector(text, 4, "--box")
     if not (x1 > x0 and y1 > y0):
         raise QueryError(f"--box: need X0 < X1 and Y0 < Y1, got {text!r}")
@@ -149,8 +148,6 @@ UNIT_IMPULSE_NS = 0.22  # |J| per --level when --impulse is not given: ~ sqrt(0.
 def _query_impulse(args) -> float:
     """|J| of a predict query (N s) from --impulse, else from --level; QueryError names the bad option."""
     import math
-
-    from benchmark.errors import QueryError
 
     if args.impulse is not None:
         if not (math.isfinite(args.impulse) and args.impulse > 0):
@@ -179,7 +176,6 @@ def _query_depth_model(args, model, config):
     depth run's folder beside the checkpoint's run, else the run's own in the tracking store. CheckpointError
     naming the file when it is missing."""
     from benchmark.depth.predicted import network_depth_model
-    from benchmark.errors import CheckpointError
     from benchmark.tracking import resolve_tracking_uri
 
     checkpoint = args.depth_checkpoint or getattr(model, "depth_checkpoint", None)
@@ -198,9 +194,6 @@ def cmd_predict(args) -> int:
 
     import torch
 
-    from benchmark.cli.args import parse_vector
-    from benchmark.cli.data import check_png_out
-    from benchmark.errors import QueryError
     from benchmark.eval.figures import Sample, draw_prediction
     from benchmark.files.images import read_depth, read_rgb
     from benchmark.inputs.batch import make_model_inputs, mirrored_model_inputs, query_batch, raw_batch

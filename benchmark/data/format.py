@@ -42,6 +42,7 @@ import numpy as np
 
 from benchmark import __version__
 from benchmark.errors import DatasetError
+from benchmark.files.images import read_pixels
 from benchmark.labels.directions import NUM_CLASSES, SEQUENCE_LENGTH
 
 # 2: procedural split 60 : 15 : 25, walls close only convex corners (physics = rendering), full-precision
@@ -137,8 +138,6 @@ def shard_content_digest(shard: Path, copied: tuple[str, ...] = ()) -> str:
     whose decoded pixels would depend on the JPEG decoder), the push and outcome tables' values and the
     trajectories' arrays. ``metadata.json`` (which records this digest) is not part of it."""
     import pandas as pd
-
-    from benchmark.files.images import read_pixels
 
     shard = Path(shard)
     h = hashlib.sha256()

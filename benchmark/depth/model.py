@@ -32,6 +32,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from benchmark.errors import PretrainedWeightsError
+from benchmark.inputs.batch import IMAGENET_MEAN, IMAGENET_STD
 
 ARCH = "depth_resnet18"  # the name a depth run is recorded under (tag forscene.model)
 DEPTH_MIN_M = 0.1  # predictions are clipped to [DEPTH_MIN_M, DEPTH_MAX_M] before metrics and caching
@@ -136,7 +137,6 @@ class DepthNet(nn.Module):
 
 def normalise_rgb(rgb_uint8: torch.Tensor) -> torch.Tensor:
     """(B, H, W, 3) uint8 -> (B, 3, H, W) float32, ImageNet mean / std (the image tower's normalisation)."""
-    from benchmark.inputs.batch import IMAGENET_MEAN, IMAGENET_STD
 
     x = rgb_uint8.permute(0, 3, 1, 2).float() / 255.0
     mean = torch.tensor(IMAGENET_MEAN, device=x.device).view(1, 3, 1, 1)

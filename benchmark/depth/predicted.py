@@ -40,6 +40,9 @@ import numpy as np
 
 from benchmark.console import log
 from benchmark.errors import CheckpointError, ConfigError, DatasetError
+from benchmark.files.atomic import atomic_folder, clean_stale_temporaries, safe_component, write_json
+from benchmark.inputs.cache import InputCache, resize_rgb
+from benchmark.inputs.config import as_size
 
 PREDICTED_FORMAT = "forscene-predicted-depth/1"
 DEPTH_SOURCES = ("sensor", "predicted")
@@ -123,7 +126,6 @@ def predicted_mm(net, rgb: np.ndarray, size, batch_size: int = 64, device=None) 
     uint8 images at the depth network's input size -> (B, H, W) uint16 mm at ``size`` (the network's metres,
     clipped to [0.1, 8] m, resized with ``cv2.INTER_LINEAR`` when (h', w') differs, rounded to mm)."""
     from benchmark.depth.train import predict_depth_m
-    from benchmark.inputs.config import as_size
 
     h, w = as_size(size)
     pred = predict_depth_m(net, rgb, batch_size, device)  # (B, h', w') metres, clipped
@@ -141,9 +143,6 @@ class PredictedDepthCache:
     memmap in ``input_cache``'s image order. ``root`` defaults to ``<dataset>/cache`` (the input cache's)."""
 
     def __init__(self, dataset_dir, size, depth_run: DepthRun, root=None):
-        from benchmark.files.atomic import safe_component
-        from benchmark.inputs.config import as_size
-
         self.dataset_dir = Path(dataset_dir)
         self.size = as_size(size)
         self.run = depth_run
@@ -175,11 +174,6 @@ class PredictedDepthCache:
     def ensure(self, input_cache, workers: int | None = None) -> np.ndarray:
         """Build if missing, stale or corrupt, then open: (N_images, H, W) uint16 mm in ``input_cache``'s order
         (``input_cache``: the opened InputCache of this dataset at this size)."""
-        from benchmark.files.atomic import (
-            atomic_folder,
-            clean_stale_temporaries,
-            write_json,
-        )
 
         images = sorted(input_cache.image_index, key=input_cache.image_index.get)  # the input cache's row order
         depth = self._open(images)
@@ -189,7 +183,6 @@ class PredictedDepthCache:
         import torch
 
         from benchmark.depth.train import load_depth_checkpoint
-        from benchmark.inputs.cache import InputCache
 
         net, meta = load_depth_checkpoint(self.run.checkpoint)
         if meta.get("dataset_checksum") != self.run.dataset_checksum:
@@ -267,7 +260,6 @@ class DepthModel:
         """(h, w, 3) uint8 source image -> (H, W) uint16 mm at ``size``: the number the predicted-depth cache holds
         for that image (resized to the network's input as the input cache resizes it, ``cv2.INTER_AREA``,
         predicted, then :func:`predicted_mm`)."""
-        from benchmark.inputs.cache import resize_rgb
 
         return predicted_mm(self.net, resize_rgb(rgb, self.input_size)[None], size)[0]
 
@@ -297,7 +289,6 @@ def locate_depth_checkpoint(run_id: str, *, runs_dirs=(), tracking_uri: str | No
     or its MLflow artifact) in the store ``tracking_uri`` when that store exists (a SQLite file that is not there
     is not created). CheckpointError naming every place looked at otherwise."""
     from benchmark.depth.train import CHECKPOINT_NAME
-    from benchmark.files.atomic import safe_component
 
     safe_component(run_id, "depth_model", ConfigError)
     looked = []

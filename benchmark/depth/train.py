@@ -39,7 +39,10 @@ import numpy as np
 import pytorch_lightning as pl
 import torch
 
+from benchmark import __version__
 from benchmark.console import log, quiet_backends
+from benchmark.data.format import load_manifest, load_pushes
+from benchmark.data.verify import verify_dataset
 from benchmark.depth.config import DepthConfig, check_depth_config
 from benchmark.depth.loss import scale_invariant_loss
 from benchmark.depth.metrics import METRIC_KEYS, DepthMetricSums
@@ -51,6 +54,11 @@ from benchmark.depth.model import (
     normalise_rgb,
 )
 from benchmark.errors import CheckpointError, DatasetError
+from benchmark.files.atomic import atomic_path, write_json, write_text
+from benchmark.inputs.cache import InputCache
+from benchmark.inputs.sampler import EpochBatches
+from benchmark.signals import Interrupted
+from benchmark.tracking import Tracker, check_tracking_uri, git_commit, hardware, resolve_tracking_uri
 
 DEPTH_EXPERIMENT = "forscene-bench-depth"
 CHECKPOINT_FORMAT = "forscene-depth-checkpoint/1"
@@ -108,8 +116,6 @@ class DepthDataModule(pl.LightningDataModule):
         self.images = {s: DepthImages(rgb, depth, r) for s, r in rows.items()}
 
     def _loader(self, split: str, train: bool):
-        from benchmark.inputs.sampler import EpochBatches
-
         c = self.config
         batches = EpochBatches(len(self.images[split]), c.batch_size if train else c.eval_batch_size, shuffle=train,
                                seed=c.seed, mirror=train and c.hflip)
@@ -219,7 +225,6 @@ def predict_depth_m(net: DepthNet, rgb: np.ndarray, batch_size: int = 64, device
 
 def save_depth_checkpoint(path, net: DepthNet, config: DepthConfig, checksum: str, run_id: str | None = None) -> Path:
     """The weights-only checkpoint (module docstring), written atomically; ``run_id``: the depth run's."""
-    from benchmark.files.atomic import atomic_path
 
     state = {"format": CHECKPOINT_FORMAT, "config": config.to_dict(), "dataset_checksum": checksum,
              "input_size": list(config.size), "state_dict": {k: v.detach().cpu() for k, v in net.state_dict().items()}}
@@ -259,8 +264,6 @@ def depth_figure(rgb: np.ndarray, true_m: np.ndarray, pred_m: np.ndarray, titles
 
     matplotlib.use("Agg", force=True)
     import matplotlib.pyplot as plt
-
-    from benchmark.files.atomic import atomic_path
 
     n = len(rgb)
     fig, axes = plt.subplots(n, 3, figsize=(7.5, 2.5 * n + 0.4), squeeze=False)
@@ -302,9 +305,6 @@ class DepthResult:
 
 
 def _provenance(config: DepthConfig, manifest: dict, data: Path, run_dir: Path) -> dict:
-    from benchmark import __version__
-    from benchmark.tracking import git_commit, hardware
-
     return {"dataset.format_version": manifest["format_version"], "dataset.path": str(data.resolve()),
             "dataset.source": manifest.get("source", ""), "package.version": __version__,
             "git.commit": str(git_commit()), "forscene.run_dir": str(run_dir.resolve()), **hardware()}
@@ -315,12 +315,6 @@ def train_depth(config: DepthConfig, *, tracking_uri: str | None = None, runs_di
     """Train, test and track one depth run (module docstring). ``callbacks`` / ``trainer_overrides`` go to the
     Lightning Trainer."""
     t0 = time.perf_counter()
-    from benchmark.data.format import load_manifest, load_pushes
-    from benchmark.data.verify import verify_dataset
-    from benchmark.files.atomic import write_json, write_text
-    from benchmark.inputs.cache import InputCache
-    from benchmark.signals import Interrupted
-    from benchmark.tracking import Tracker, check_tracking_uri, resolve_tracking_uri
 
     quiet_backends()
     check_depth_config(config)

@@ -15,12 +15,15 @@ machine belongs to, ``ray://HOST:10001`` (or ``HOST:6379``) joins another. An al
 
 from __future__ import annotations
 
+from benchmark.data.build import build_shard
+from benchmark.errors import UserError
+from benchmark.sweep import run_one
+
 INSTALL = "the Ray engine needs Ray: pip install -e '.[ray]' (or pip install 'ray>=2.9')"
 
 
 def require_ray():
     """The ``ray`` module, or a UserError (exit 2) saying how to install it."""
-    from benchmark.errors import UserError
 
     try:
         import ray
@@ -46,7 +49,6 @@ def build_shards(source, config, out, digest: str, scene_ids: list[str], *, addr
 
     Shards are written by the tasks straight into ``out`` (a folder every Ray node sees: a shared file system
     on a cluster). ``on_done(meta)`` is called as each shard completes."""
-    from benchmark.data.build import build_shard
 
     ray = init(address)
     task = ray.remote(max_retries=max_retries)(build_shard)
@@ -77,8 +79,6 @@ class SweepRunner:
         self.refs: dict[int, object] = {}
 
     def submit(self, configs, *, tracking_uri: str, runs_dir, sweep_id: str, parent_run_id: str | None) -> None:
-        from benchmark.sweep import run_one
-
         task = self.ray.remote(**self.options)(run_one)
         for config in configs:
             self.refs[id(config)] = task.remote(config, tracking_uri=tracking_uri, runs_dir=str(runs_dir),

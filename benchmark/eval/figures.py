@@ -20,8 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmark.labels.directions import CLASS_NAMES, DIRECTIONS, STOP, describe
 from benchmark.eval.metrics import EDIT_KS, KNEAR_KS
+from benchmark.files.atomic import atomic_path
+from benchmark.labels.directions import CLASS_NAMES, DIRECTIONS, STOP, describe
 
 _OBLIQUE = (0.5 * math.cos(math.radians(30)), 0.5 * math.sin(math.radians(30)))  # receding-axis projection
 TRUE_COLOUR = (40, 220, 40)  # RGB of true motion, every push drawing
@@ -203,7 +204,6 @@ def sample_grid(samples: list[Sample], out, columns: int = 3) -> Path:
 
 def _save(plt, fig, out: Path) -> Path:
     """Write a figure as PNG atomically (``benchmark.files.atomic``) and close it."""
-    from benchmark.files.atomic import atomic_path
 
     with atomic_path(out) as tmp:
         fig.savefig(tmp, format="png")

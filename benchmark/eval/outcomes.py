@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmark.data.format import load_outcome_table
+from benchmark.errors import DatasetError
 from benchmark.labels.directions import NUM_CLASSES, SEQUENCE_LENGTH, terminate
 
 OUTCOMES_FILE = "outcomes.parquet"  # at the dataset root
@@ -78,7 +80,6 @@ def merge_entries(row: np.ndarray, sequences: np.ndarray, weight: np.ndarray) ->
 def load_outcomes(data_dir: str | os.PathLike):
     """The outcome table ``outcomes.parquet`` of a dataset folder as a pandas DataFrame
     (``benchmark.data.format.load_outcome_table``), or None if it has none (an older format)."""
-    from benchmark.data.format import load_outcome_table
 
     if not (Path(data_dir) / OUTCOMES_FILE).is_file():
         return None
@@ -149,7 +150,6 @@ def evaluation_inputs(data_dir: str | os.PathLike, test_table) -> dict:
     """``evaluate`` keywords for the pushes of ``test_table`` of the dataset ``data_dir``: ``outcomes`` (None
     without ``outcomes.parquet``) and ``subsets`` (None without the push-table columns). DatasetError names
     an outcome table that cannot be used."""
-    from benchmark.errors import DatasetError
 
     try:
         outcomes = outcomes_of(test_table, load_outcomes(data_dir))

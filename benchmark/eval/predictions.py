@@ -17,7 +17,13 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmark.data.format import LABEL_COLUMNS, labels_of, load_manifest, load_pushes
+from benchmark.data.verify import verify_dataset
 from benchmark.errors import PredictionsError
+from benchmark.eval.metrics import evaluate
+from benchmark.eval.outcomes import evaluation_inputs
+from benchmark.eval.rules import score_floors
+from benchmark.files.atomic import atomic_path
 from benchmark.inputs.config import InputConfig, split_tables
 
 PRED_COLUMNS = [f"pred_{t}" for t in range(6)]
@@ -80,9 +86,6 @@ def write_predictions(path, test_table, preds: np.ndarray) -> Path:
     """The predictions file of a run: push_id, category, pred_0..5 and the true label_0..5, atomically."""
     import pandas as pd
 
-    from benchmark.data.format import LABEL_COLUMNS, labels_of
-    from benchmark.files.atomic import atomic_path
-
     table = pd.DataFrame({"push_id": test_table["push_id"].to_numpy(), "category": test_table["category"].to_numpy()})
     for t, col in enumerate(PRED_COLUMNS):
         table[col] = preds[:, t].astype(np.int8)
@@ -99,11 +102,6 @@ def score_predictions(data_dir, path, verify: bool = True) -> dict[str, dict]:
     training split (when there is one): ``{"predictions": metrics, "most_frequent": metrics, ...}``; with the
     outcome metrics and the subsets' when the dataset has them (``benchmark.eval.outcomes.evaluation_inputs``).
     ``verify``: check the dataset's files against its checksum first (``benchmark.data.verify``)."""
-    from benchmark.data.format import labels_of, load_manifest, load_pushes
-    from benchmark.data.verify import verify_dataset
-    from benchmark.eval.metrics import evaluate
-    from benchmark.eval.outcomes import evaluation_inputs
-    from benchmark.eval.rules import score_floors
 
     verify_dataset(data_dir) if verify else load_manifest(data_dir)
     tables = split_tables(load_pushes(data_dir), InputConfig(), str(data_dir), need=("test",))  # DatasetError: none

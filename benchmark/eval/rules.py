@@ -12,7 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmark.data.format import labels_of
 from benchmark.errors import ConfigError
+from benchmark.eval.metrics import evaluate
+from benchmark.registry import model_entry
 
 # rules printed and logged beside every run; force_lookup is the strongest (what the force alone gives): a run
 # below any of them is warned about
@@ -30,7 +33,6 @@ def rule_arguments(cls, seed: int, data_dir, kwargs: dict | None = None) -> dict
 
 def build_rule(name: str, seed: int, data_dir: Path, kwargs: dict | None = None):
     """The registered rule ``name`` with ``kwargs``; ConfigError names bad kwargs."""
-    from benchmark.registry import model_entry
 
     cls = model_entry(name).factory
     _check_kwarg_types(name, cls, kwargs or {})
@@ -79,8 +81,6 @@ def score_floors(train, test, seed: int, data_dir: Path, *, outcomes=None, subse
 
     ``outcomes`` / ``subsets``: the evaluator's (``benchmark.eval.outcomes.evaluation_inputs``), for the rows
     of ``test``; None leaves their metrics out."""
-    from benchmark.data.format import labels_of
-    from benchmark.eval.metrics import evaluate
 
     truth, categories = labels_of(test), test["category"].to_numpy()
     return {name: evaluate(truth, fit_predict(name, train, test, seed, data_dir)[1], categories, outcomes=outcomes,

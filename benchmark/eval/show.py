@@ -10,8 +10,12 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmark.data.format import load_pushes
+from benchmark.errors import UserError
 from benchmark.eval.figures import BOX_COLOUR, PRED_COLOUR, TRUE_COLOUR, force_colour
+from benchmark.files.images import read_rgb, write_png
 from benchmark.labels.directions import DIRECTIONS, STOP, describe
+from benchmark.scenes.model import load_scene
 
 STEP_METRES = 0.15  # length in the world of one drawn motion step
 FORCE_ARROW_METRES = 0.35  # length in the world of the drawn force arrow
@@ -101,8 +105,6 @@ def figure1(rgb: np.ndarray, camera, row, trajectory: np.ndarray | None, force_r
     both a caption (push, category, impulse, label) that never covers the drawing. (H + CAPTION_PX, W + H, 3) RGB."""
     import cv2
 
-    from benchmark.labels.directions import describe
-
     h, w = rgb.shape[:2]
     canvas = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR)
     x0, y0, x1, y1 = (int(round(row[k])) for k in ("box_x0", "box_y0", "box_x1", "box_y1"))
@@ -148,10 +150,6 @@ def figure1(rgb: np.ndarray, camera, row, trajectory: np.ndarray | None, force_r
 
 def show_sample(dataset_dir, sample: str, out) -> Path:
     """Write the paper's Figure 1 for one push (by push_id or row number) to ``out`` (:func:`figure1`)."""
-    from benchmark.errors import UserError
-    from benchmark.files.images import read_rgb, write_png
-    from benchmark.data.format import load_pushes
-    from benchmark.scenes.model import load_scene
 
     dataset_dir = Path(dataset_dir)
     table = load_pushes(dataset_dir)

@@ -38,6 +38,7 @@ import torch
 from benchmark.inputs.cache import resize_depth, resize_rgb
 from benchmark.inputs.force_image import (
     FORCE_SIGMA_PX,
+    SATURATION_MIN,
     box_masks_torch,
     force_images_torch,
     impulse_saturation,
@@ -141,7 +142,6 @@ def force_sigma_source_px(src_hw: tuple[int, int], out_hw: tuple[int, int], min_
 
 def force_vector(raw: dict[str, torch.Tensor]) -> torch.Tensor:
     """The push as numbers (module docstring, ``force_vector``): (B, 9) float32 on the raw batch's device."""
-    from benchmark.inputs.force_image import SATURATION_MIN
 
     phi = torch.deg2rad(raw["azimuth"].float())
     t = (impulse_saturation(raw["impulse"].float()) - SATURATION_MIN) / (1.0 - SATURATION_MIN)

@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from benchmark.data.format import SPLITS
+from benchmark.errors import ConfigError, DatasetError
 
 
 @dataclass
@@ -44,7 +45,6 @@ def seen_pushes(table, held_out: str | None):
     """``table`` without the pushes whose pushed object's category is exactly ``held_out`` (``sofa_chair`` is
     not ``chair``; the images and the other objects stay). ``None``: the whole table. ValueError when no push of
     ``table`` has that category (a misspelt name would otherwise hold nothing out)."""
-    from benchmark.errors import ConfigError
 
     if held_out is None:
         return table
@@ -60,7 +60,6 @@ def split_tables(table, config: InputConfig, where="the dataset", need=SPLITS) -
     validation is ``val``; both leave out ``held_out``'s pushes (:func:`seen_pushes`); the test keeps every test
     push. DatasetError naming ``where`` and the split when a split of ``need`` has no push (a dataset too small
     to train and evaluate on), ConfigError for an unknown ``held_out``."""
-    from benchmark.errors import DatasetError
 
     seen = seen_pushes(table, config.held_out)
     train = seen[seen["split"].isin(config.train_splits)]

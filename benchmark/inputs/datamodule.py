@@ -31,19 +31,19 @@ from benchmark.data.format import (
     load_manifest,
     load_pushes,
 )
-from benchmark.errors import DatasetError
+from benchmark.errors import ConfigError, DatasetError
 from benchmark.inputs.batch import (  # noqa: F401  (re-exported: the names a model input is made with)
     IMAGENET_MEAN,
     IMAGENET_STD,
     MIRRORED_CLASS,
     make_model_inputs,
-    mirrored_model_inputs,
     mirror_,
+    mirrored_model_inputs,
     raw_batch,
 )
 from benchmark.inputs.cache import InputCache
-from benchmark.inputs.sampler import EpochBatches  # noqa: F401  (re-exported: the loaders' batch sampler)
 from benchmark.inputs.config import InputConfig, as_size, seen_pushes, split_tables  # noqa: F401  (re-exported)
+from benchmark.inputs.sampler import EpochBatches  # noqa: F401  (re-exported: the loaders' batch sampler)
 from benchmark.labels.directions import NUM_CLASSES, SEQUENCE_LENGTH
 from benchmark.scenes.categories import PUSHED_CATEGORIES
 
@@ -179,7 +179,6 @@ class ForSceneDataModule(pl.LightningDataModule):
     def _predicted_depth_cache(self):
         """The opened input cache with a depth run's predicted depth (uint16 mm, the same size) as its ``depth``:
         the depth run handed down by whoever started the run (``benchmark.depth.predicted.DepthRun``) makes it."""
-        from benchmark.errors import ConfigError
 
         run = self.depth_run
         if run is None:

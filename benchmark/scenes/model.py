@@ -44,9 +44,9 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmark.files.atomic import write_json
-from benchmark.scenes.categories import is_static
 from benchmark.errors import SceneError
+from benchmark.files.atomic import write_json
+from benchmark.scenes.categories import KNOWN_CATEGORIES, is_static
 
 SCENE_FORMAT = "forscene-scene/1"
 
@@ -345,7 +345,6 @@ class _SceneParser:
         if isinstance(oid, bool) or not isinstance(oid, int) or oid <= 0 or oid > 65535:
             self.fail(f"{path}.id", f"must be an integer in 1..65535, got {oid!r}")
         category = self.get(o, "category", path)
-        from benchmark.scenes.categories import KNOWN_CATEGORIES
 
         if not isinstance(category, str) or not category or (not open_vocabulary and category not in KNOWN_CATEGORIES):
             self.fail(f"{path}.category", f"unknown category {category!r} (see benchmark.scenes.categories.KNOWN_CATEGORIES)")

@@ -43,6 +43,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from benchmark.files.images import write_png
 from benchmark.scenes.geometry import WALL_THICKNESS, wall_slabs, yaw_quaternion
 from benchmark.scenes.model import Camera, Scene
 
@@ -162,8 +163,6 @@ class Renderer:
         self._tmpdir = tempfile.mkdtemp(prefix="forscene-textures-")
         self._texture_ids: dict[str, int] = {}
         import cv2
-
-        from benchmark.files.images import write_png
 
         self._cv2 = cv2
         for name, img in _textures(config.texture_size).items():

@@ -26,7 +26,9 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 from benchmark.errors import ConfigError
+from benchmark.eval.rules import rule_arguments
 from benchmark.inputs.config import FLAT_KEYS, InputConfig, as_size
+from benchmark.registry import INPUT_CHANNELS, model_entry
 
 DEFAULT_PROFILE = "quick"
 
@@ -251,7 +253,6 @@ def resolve_config(model: str, profile: str = DEFAULT_PROFILE, overrides: dict |
     if not isinstance(doc, dict) or not set(doc) <= {"description", "defaults", "models"}:
         raise ConfigError(f"{path}: a profile has the top-level keys description, defaults, models; "
                           f"got {sorted(doc) if isinstance(doc, dict) else type(doc).__name__}")
-    from benchmark.registry import model_entry
 
     entry = model_entry(model)  # UnknownModelError names the known models
     config = RunConfig(profile=profile, model=model)
@@ -284,8 +285,6 @@ def check_network_input(entry, config: RunConfig) -> None:
     AlexNet's pooling stack needs at least 63 px. A factory that cannot build on meta is not checked."""
     import torch
 
-    from benchmark.registry import INPUT_CHANNELS
-
     h, w = config.size
     try:
         with torch.device("meta"):
@@ -311,8 +310,6 @@ def check_network_input(entry, config: RunConfig) -> None:
 def _check_rule_kwargs(entry, kwargs: dict) -> None:
     """ConfigError naming a keyword the rule's constructor does not take (before any run is created)."""
     import inspect
-
-    from benchmark.eval.rules import rule_arguments
 
     try:
         inspect.signature(entry.factory).bind(**rule_arguments(entry.factory, 0, ".", kwargs))

@@ -51,6 +51,8 @@ from pytorch_lightning.strategies.launchers.subprocess_script import (
     _SubprocessScriptLauncher,
 )
 
+from benchmark import signals
+
 WORKER_ENV = "FORSCENE_DDP_WORKER"  # the run a worker process joins (JSON), set by the launcher
 RENDEZVOUS = ("MASTER_ADDR", "MASTER_PORT", "NODE_RANK", "LOCAL_RANK", "WORLD_SIZE")  # set on rank zero, restored
 STRATEGIES = {"ddp": False, "ddp_find_unused_parameters_true": True}  # strategy name -> DDP's find_unused_parameters
@@ -234,8 +236,6 @@ class RankZeroSignals(pl.Callback):
         self.holding = False
 
     def _take_signals(self, trainer) -> None:
-        from benchmark import signals
-
         if threading.current_thread() is not threading.main_thread():
             return
         if trainer.is_global_zero:
@@ -257,15 +257,12 @@ class RankZeroSignals(pl.Callback):
         self._take_signals(trainer)
 
     def _hold(self, signum, frame) -> None:
-        from benchmark import signals
-
         if signals.pending() is not None or self.held is not None:
             raise signals.Interrupted(signum)  # a second signal: at once, as benchmark.signals does
         self.held = signum
 
     def release(self, deliver: bool = True) -> None:
         """Rank zero: ``benchmark.signals``' handler back; a held signal delivered to it now (``deliver``)."""
-        from benchmark import signals
 
         if not self.holding:
             return
@@ -276,8 +273,6 @@ class RankZeroSignals(pl.Callback):
             signals._handler(held, None)  # pending at the next batch boundary (or raised at once outside training)
 
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
-        from benchmark import signals
-
         if trainer.world_size < 2:
             return
         if trainer.is_global_zero:

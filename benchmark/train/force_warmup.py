@@ -38,7 +38,11 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from benchmark.files.atomic import atomic_path
 from benchmark.files.user_cache import user_cache_dir
+from benchmark.inputs.batch import force_vector, make_model_inputs
+from benchmark.inputs.force_image import IMPULSE_RANGE_NS
+from benchmark.weights import he_init_
 
 TARGETS = ("cos_azimuth", "sin_azimuth", "magnitude", "impact_u", "impact_v")
 RECIPE_VERSION = 1  # bump when the warm-up itself changes: older cached towers are then not reused
@@ -47,7 +51,6 @@ RECIPE_VERSION = 1  # bump when the warm-up itself changes: older cached towers 
 def synthetic_forces(n: int, frames: torch.Tensor, generator: torch.Generator) -> dict[str, torch.Tensor]:
     """``n`` random pushes as a raw batch's force fields: ``impact`` (n, 2) px, ``azimuth`` (n,) degrees,
     ``impulse`` (n,) N s, ``src_hw`` (n, 2); ``frames`` (F, 2) int64 (H, W) source sizes to draw from."""
-    from benchmark.inputs.force_image import IMPULSE_RANGE_NS
 
     lo, hi = IMPULSE_RANGE_NS
     src_hw = frames[torch.randint(len(frames), (n,), generator=generator)]  # (n, 2)
@@ -60,7 +63,6 @@ def synthetic_forces(n: int, frames: torch.Tensor, generator: torch.Generator) -
 def warmup_batch(n: int, frames: torch.Tensor, size: tuple[int, int], sigma_min_px: float,
                  generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
     """(force images (n, 3, H, W), targets (n, 5)) of ``n`` synthetic pushes (module docstring)."""
-    from benchmark.inputs.batch import force_vector, make_model_inputs
 
     raw = synthetic_forces(n, frames, generator)
     h, w = size
@@ -85,8 +87,6 @@ def warm_up_force_tower(tower: nn.Module, frames, size: tuple[int, int], sigma_m
 
 
 def _warm_up(tower, frames, size, sigma_min_px, steps, seed, batch_size, lr, report=None) -> dict[str, float]:
-    from benchmark.weights import he_init_
-
     t0 = time.perf_counter()
     frames = torch.as_tensor(frames, dtype=torch.int64).reshape(-1, 2)
     generator = torch.Generator().manual_seed(int(seed))
@@ -146,7 +146,6 @@ def cached_warm_up(tower: nn.Module, cache_dir, frames, size, sigma_min_px: floa
                    report=None, **kwargs) -> tuple[dict[str, float], str, bool]:
     """:func:`warm_up_force_tower`, or its result loaded from ``cache_dir``: (stats, key, whether it was cached).
     The file is written under a temporary name, then renamed (a killed run leaves no half-written tower)."""
-    from benchmark.files.atomic import atomic_path
 
     key = cache_key(tower, frames, size, sigma_min_px, steps, seed, **kwargs)
     path = Path(cache_dir) / f"{key}.pt"

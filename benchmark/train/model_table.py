@@ -25,7 +25,10 @@ import json
 import os
 from pathlib import Path
 
+from benchmark.files.atomic import write_json
 from benchmark.files.user_cache import user_cache_dir
+from benchmark.registry import PLUGIN_GROUP, any_registered, list_models, model_info
+from benchmark.train.config import resolve_config
 
 TABLE = Path(__file__).with_name("model_table.json")
 BENCHMARK = Path(__file__).resolve().parents[1]
@@ -64,8 +67,6 @@ def plugin_entry_points() -> list[str]:
     beside an editable install lists ``baselines`` twice; the registry imports it once)."""
     from importlib.metadata import entry_points
 
-    from benchmark.registry import PLUGIN_GROUP
-
     return sorted({f"{ep.name} = {ep.value}" for ep in entry_points(group=PLUGIN_GROUP)})
 
 
@@ -96,7 +97,6 @@ def profile_parameters(name: str, profile: str) -> int:
     no initialisation: the paper's 131M-parameter AlexNet pair in milliseconds)."""
     import torch
 
-    from benchmark.train.config import resolve_config
     from benchmark.train.recipe import build_model
 
     with torch.device("meta"):
@@ -106,7 +106,6 @@ def profile_parameters(name: str, profile: str) -> int:
 
 def model_row(name: str, profiles: list[str]) -> dict:
     """One model's entry of the table (imports the zoo; counts a network's parameters at each of ``profiles``)."""
-    from benchmark.registry import model_info
 
     info = model_info(name, count=False)
     contract = info["input_contract"]
@@ -121,7 +120,6 @@ def model_row(name: str, profiles: list[str]) -> dict:
 def make_table(profiles: list[str] | None = None) -> dict:
     """The table of every registered model at ``profiles`` (default: every shipped profile), with the fingerprint
     of its sources."""
-    from benchmark.registry import list_models
 
     profiles = shipped_profiles() if profiles is None else list(profiles)
     return {"fingerprint": fingerprint(), "profiles": profiles,
@@ -149,7 +147,6 @@ def _read(path: Path, fp: str, profile: str) -> dict | None:
 
 def _remember(table: dict) -> None:
     """Keep ``table`` in the user cache; a cache that cannot be written is skipped (it only saves time)."""
-    from benchmark.files.atomic import write_json
 
     try:
         write_json(cache_file(table["fingerprint"]), table)
@@ -163,7 +160,6 @@ def zoo_table(profile: str) -> dict:
 
     A process that has registered models already (imported the zoo, or registered its own) gets a fresh table:
     what it registered is listed even when no file changed."""
-    from benchmark.registry import any_registered
 
     if any_registered():
         return make_table([profile])
@@ -181,7 +177,6 @@ def zoo_table(profile: str) -> dict:
 
 def write_table(path: Path = TABLE) -> dict:
     """Make the table of every shipped profile and write it to ``path`` (the committed snapshot)."""
-    from benchmark.files.atomic import write_json
 
     table = make_table()
     write_json(path, table)

@@ -22,6 +22,7 @@ from pathlib import Path
 from benchmark.console import log
 from benchmark.data.format import check_labels, check_push_columns, load_manifest, load_pushes
 from benchmark.data.verify import verify_dataset
+from benchmark.depth.predicted import resolve_depth_run as resolve
 from benchmark.eval.outcomes import evaluation_inputs
 from benchmark.eval.rules import build_rule, score_floors
 from benchmark.inputs.config import split_tables
@@ -107,7 +108,6 @@ def resolve_depth_run(config: RunConfig, tracking_uri: str, manifest: dict):
 
     if config.depth != "predicted" or not needs_depth(config.model):
         return None
-    from benchmark.depth.predicted import resolve_depth_run as resolve
 
     return resolve(tracking_uri, manifest["checksum"], config.depth_model)
 

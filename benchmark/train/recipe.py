@@ -22,15 +22,19 @@ import torch
 import torch.nn.functional as F
 
 from benchmark.errors import CheckpointError, ConfigError
+from benchmark.eval.metrics import evaluate
 from benchmark.files.atomic import atomic_path
+from benchmark.inputs.batch import MIRRORED_CLASS
+from benchmark.labels.directions import terminate
+from benchmark.registry import create_model, model_entry, model_info
 from benchmark.train.config import RunConfig
+from benchmark.train.progress import progress_callbacks
 
 # ------------------------------------------------------------------------------------------ the model
 
 
 def needs_depth(model_name: str) -> bool:
     """Whether the registered model reads the depth channel (its input contract)."""
-    from benchmark.registry import model_info
 
     return "depth" in model_info(model_name)["input_contract"]["inputs"]
 
@@ -38,7 +42,6 @@ def needs_depth(model_name: str) -> bool:
 def build_model(config: RunConfig, pretrained: str | None = None):
     """The registered network of ``config`` (``pretrained`` overrides ``config.pretrained``, e.g. "none" when
     the weights come from a checkpoint anyway)."""
-    from benchmark.registry import create_model
 
     kwargs = dict(config.model_kwargs)
     spec = config.pretrained if pretrained is None else pretrained
@@ -72,11 +75,9 @@ def predict_labels(logits: torch.Tensor, mirrored: torch.Tensor | None = None) -
     ``mirrored`` (B, T, C): the logits of the same pushes seen in a mirror (``eval_mirror``); the argmax is then
     of the mean of the two softmaxes, the mirror's classes mapped back (``inputs.batch.MIRRORED_CLASS``, its own
     inverse: the mirror's "left" is the push's "right")."""
-    from benchmark.labels.directions import terminate
 
     if mirrored is None:
         return terminate(logits.argmax(dim=-1))
-    from benchmark.inputs.batch import MIRRORED_CLASS
 
     back = torch.as_tensor(MIRRORED_CLASS, device=logits.device)
     probs = logits.float().softmax(dim=-1) + mirrored.float().softmax(dim=-1)[..., back]
@@ -197,7 +198,6 @@ class SequenceRecipe(pl.LightningModule):
     def _epoch_metrics(self, stage: str) -> dict[str, float]:
         """``{stage}/exact`` ... of the protocol's predictions; with ``eval_mirror`` also ``{stage}/no_tta/exact`` ...,
         the same weights without the mirror average (what validation compares the two protocols by)."""
-        from benchmark.eval.metrics import evaluate
 
         preds, labels, plain = self._gather(stage)
         keys = ("exact", "exact_moving", "knear_1", "edit_1")
@@ -340,8 +340,6 @@ def build_trainer(config: RunConfig, run_dir: Path | None, callbacks=(), progres
     tracking URI, checkpoint to resume from and ``overrides``), with its signal callbacks first and last."""
     from pytorch_lightning.callbacks import ModelCheckpoint
 
-    from benchmark.train.progress import progress_callbacks
-
     bar, progress_cbs = progress_callbacks(progress)
     cbs = [*progress_cbs, *callbacks]
     strategy = "auto"
@@ -446,8 +444,6 @@ def load_predictor(path):
     of a rule whose class can ``load`` it (the nearest neighbour: its index and feature network); a rule that
     reads only the push table has nothing to predict one image with."""
     import json
-
-    from benchmark.registry import model_entry
 
     path = Path(path)
     if not path.is_dir():
