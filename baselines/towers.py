@@ -78,7 +78,8 @@ def _file_state_dict(path: Path) -> Mapping[str, torch.Tensor]:
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # pickle / zip / torch errors all mean "not a readable state dict"
-        raise PretrainedWeightsError(f"could not read a state dict from {path}: {err}") from err
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__  # torch's is a page
+        raise PretrainedWeightsError(f"could not read a state dict from {path}: {first[:200]}") from err
     if isinstance(state, Mapping) and "state_dict" in state and isinstance(state["state_dict"], Mapping):
         state = state["state_dict"]  # a checkpoint wrapping the state dict
     if not isinstance(state, Mapping) or not all(isinstance(v, torch.Tensor) for v in state.values()):

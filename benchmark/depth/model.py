@@ -58,7 +58,8 @@ def _resnet18_state(spec: str) -> tuple[Mapping[str, torch.Tensor], str]:
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # pickle / zip / torch errors: not a readable state dict
-        raise PretrainedWeightsError(f"could not read a state dict from {path}: {err}") from err
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__  # torch's is a page
+        raise PretrainedWeightsError(f"could not read a state dict from {path}: {first[:200]}") from err
     if isinstance(state, Mapping) and isinstance(state.get("state_dict"), Mapping):
         state = state["state_dict"]
     if not isinstance(state, Mapping) or not all(isinstance(v, torch.Tensor) for v in state.values()):

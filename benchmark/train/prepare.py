@@ -28,6 +28,7 @@ from benchmark.eval.rules import build_rule, score_floors
 from benchmark.inputs.config import split_tables
 from benchmark.registry import model_entry
 from benchmark.train.config import RunConfig, check_config
+from benchmark.train.recipe import build_model, needs_depth
 
 DEFAULT_DATA = Path("data") / "forscene-procedural"  # relative to the current directory
 
@@ -94,6 +95,8 @@ def prepare_run(config: RunConfig, tracking_uri: str, tracker, *, resume=None, p
         config.model_kwargs = factory.prepare(config, tracker, manifest)
     if kind == "rule":  # bad model_kwargs (a name, a type) refused here
         build_rule(config.model, config.seed, data, config.model_kwargs)
+    if kind != "rule" and resume is None and str(config.pretrained).lower() != "none":
+        build_model(config)  # PretrainedWeightsError (a file that is no state dict, ImageNet offline) here, not in the run
     depth_run = resolve_depth_run(config, tracking_uri, manifest) if kind != "rule" and resume is None else None
     if depth_run is not None:
         config.depth_model = depth_run.run_id  # recorded in the params: the run it read
@@ -104,8 +107,6 @@ def prepare_run(config: RunConfig, tracking_uri: str, tracker, *, resume=None, p
 def resolve_depth_run(config: RunConfig, tracking_uri: str, manifest: dict):
     """The depth run a ``_depth`` model reads with ``depth=predicted`` (``benchmark.depth.predicted``: ConfigError
     when there is none on this dataset), else None."""
-    from benchmark.train.recipe import needs_depth
-
     if config.depth != "predicted" or not needs_depth(config.model):
         return None
 

@@ -42,7 +42,6 @@ def needs_depth(model_name: str) -> bool:
 def build_model(config: RunConfig, pretrained: str | None = None):
     """The registered network of ``config`` (``pretrained`` overrides ``config.pretrained``, e.g. "none" when
     the weights come from a checkpoint anyway)."""
-
     kwargs = dict(config.model_kwargs)
     spec = config.pretrained if pretrained is None else pretrained
     if str(spec).lower() != "none":

@@ -1,6 +1,8 @@
-"""A dataset with an empty split: `run`, `sweep` and `evaluate` refuse it in one line, exit 2, before any MLflow
-run or run folder exists (the split rule is benchmark.inputs.config.split_tables, applied once, before the run);
-and a push table edited to hold a label that is no class, read with --no-verify, is refused the same way."""
+"""Refused before the run exists. A dataset with an empty split: `run`, `sweep` and `evaluate` refuse it in one
+line, exit 2, before any MLflow run or run folder exists (the split rule is benchmark.inputs.config.split_tables,
+applied once, before the run);
+a push table edited to hold a label that is no class (read with --no-verify) and a --pretrained file that is no
+state dict are refused the same way."""
 
 from __future__ import annotations
 
@@ -92,4 +94,14 @@ def test_run_refuses_a_label_that_is_no_class(capsys, in_tmp, tiny_dataset, tmp_
     err = capsys.readouterr().err
     assert rc == 2 and len(err.strip().splitlines()) == 1, err
     assert "label_0" in err and repr(victim) in err and "99" in err
+    assert _runs_in(in_tmp / "runs" / "mlflow.db") == 0
+
+
+def test_run_refuses_a_pretrained_file_that_is_no_state_dict(capsys, in_tmp, tiny_dataset):
+    junk = in_tmp / "weights.pth"
+    junk.write_text("not a state dict\n")
+    rc = cli.main(["run", "--model", "alexnet", "--data", str(tiny_dataset), "--pretrained", str(junk), *SETS])
+    err = capsys.readouterr().err
+    assert rc == 2 and len(err.strip().splitlines()) == 1, err
+    assert "could not read a state dict from" in err and str(junk) in err
     assert _runs_in(in_tmp / "runs" / "mlflow.db") == 0
