@@ -173,3 +173,14 @@ def test_static_bodies_as_rigid_bodies_change_no_trajectory():
             np.testing.assert_array_equal(_labels(a), _labels(b))
             assert a.ticks == b.ticks
             np.testing.assert_allclose(a.position, b.position, rtol=0, atol=1e-9)
+
+
+def test_pybullet_is_imported_without_its_banner():
+    """Each build worker imports pybullet; its C banner ("pybullet build time: ...") would cross the progress bar."""
+    import subprocess
+    import sys
+
+    code = "from benchmark.sim.physics import import_pybullet; p = import_pybullet(); print(p.DIRECT)"
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert proc.stdout.strip() == "2"
+    assert "pybullet build time" not in proc.stderr and "pybullet build time" not in proc.stdout

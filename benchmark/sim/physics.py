@@ -177,12 +177,32 @@ def free_space_scene(scene: Scene, object_id: int) -> tuple[Scene, np.ndarray]:
     return replace(scene, objects=[alone], layout=None), offset
 
 
+def import_pybullet():
+    """The pybullet module, its import-time banner ("pybullet build time: ...", which its C code writes to the
+    process's stderr) silenced: every worker of a build would otherwise print it across the progress bar."""
+    import sys
+
+    if "pybullet" in sys.modules:
+        return sys.modules["pybullet"]
+    import os
+
+    sys.stderr.flush()
+    saved, devnull = os.dup(2), os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 2)
+        import pybullet
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(devnull)
+    return pybullet
+
+
 class Simulator:
     """One scene rebuilt in its own pybullet DIRECT client: settle once, then push any object many times."""
 
     def __init__(self, scene: Scene, config: PhysicsConfig = PhysicsConfig()):
-        import pybullet
-
+        pybullet = import_pybullet()
         self.p = pybullet
         self.config = config
         self.scene = scene

@@ -46,6 +46,7 @@ import numpy as np
 from benchmark.files.images import write_png
 from benchmark.scenes.geometry import WALL_THICKNESS, wall_slabs, yaw_quaternion
 from benchmark.scenes.model import Camera, Scene
+from benchmark.sim.physics import import_pybullet
 
 
 @dataclass(frozen=True)
@@ -155,8 +156,7 @@ class Renderer:
     """A TinyRenderer on its own pybullet client. Use as a context manager or call :meth:`close`."""
 
     def __init__(self, config: RenderConfig = RenderConfig()):
-        import pybullet as p
-
+        p = import_pybullet()
         self.config = config
         self._p = p
         self.client = p.connect(p.DIRECT)
