@@ -152,11 +152,12 @@ def pg_runs(postgres, tiny_dataset, tmp_path_factory) -> dict:
     return {"uri": uri, "results": results, "seconds": seconds, "work": work}
 
 
-def test_postgresql_uris_pass_the_tracking_uri_check(tmp_path):
+def test_postgresql_uris_pass_the_tracking_uri_check(pg_runs, tmp_path):
+    """The live throwaway server passes the check (scheme, driver installed, a TCP answer); a dead one is refused
+    (tests/test_store_refusals.py)."""
     from benchmark.tracking import check_tracking_uri
 
-    for uri in ("postgresql://u@127.0.0.1:5432/mlflow", "postgresql+psycopg://u:p@db.example:5432/mlflow"):
-        check_tracking_uri(uri, runs_dir=tmp_path / "runs")  # no UserError
+    check_tracking_uri(pg_runs["uri"], runs_dir=tmp_path / "runs")  # no UserError
 
 
 def test_four_concurrent_runs_all_finished_and_complete(pg_runs):

@@ -79,17 +79,23 @@ def ensure_dataset(config: RunConfig, progress: bool = True) -> Path:
     return path
 
 
-def prepare_run(config: RunConfig, tracking_uri: str, tracker, *, resume=None, progress: bool = True) -> PreparedRun:
-    """Resolve and check everything ``config`` needs before its run exists (module docstring). ``tracker``: the
-    open :class:`benchmark.tracking.Tracker` of ``tracking_uri`` (a rule's ``prepare`` and the depth run are
-    looked up in it). ``config`` is updated in place with what was resolved (``data``, ``model_kwargs``,
-    ``depth_model``) and returned in the result."""
+def prepare_run(config: RunConfig, tracking_uri: str, open_tracker, *, resume=None,
+                progress: bool = True) -> tuple[PreparedRun, object]:
+    """Resolve and check everything ``config`` needs before its run exists (module docstring): (the prepared run,
+    the tracker). ``open_tracker()`` opens the :class:`benchmark.tracking.Tracker` of ``tracking_uri`` (which
+    creates a new store): called only once the dataset and its splits have passed, so a refused dataset leaves
+    no store behind; a rule's ``prepare`` and the depth run are looked up in it. ``config`` is updated in place
+    with what was resolved (``data``, ``model_kwargs``, ``depth_model``)."""
     kind = model_entry(config.model).kind  # UnknownModelError first
     check_config(config)  # a RunConfig built by hand: the same checks as resolve_config's
     data = ensure_dataset(config, progress)
     manifest = verify_dataset(data) if config.verify else load_manifest(data)
     check_push_columns(data)  # the table's schema
     config.data = str(data)
+    table = load_pushes(data)
+    check_labels(table, data)  # an edited table read with --no-verify: a label that is no class
+    tables = split_tables(table, config.input, str(data), _needed_splits(kind))  # an empty split: refused here
+    tracker = open_tracker()
     factory = model_entry(config.model).factory
     if kind == "rule" and resume is None and hasattr(factory, "prepare"):  # the nearest neighbour: features_from
         config.model_kwargs = factory.prepare(config, tracker, manifest)
@@ -100,8 +106,8 @@ def prepare_run(config: RunConfig, tracking_uri: str, tracker, *, resume=None, p
     depth_run = resolve_depth_run(config, tracking_uri, manifest) if kind != "rule" and resume is None else None
     if depth_run is not None:
         config.depth_model = depth_run.run_id  # recorded in the params: the run it read
-    tables, inputs, floors = _tables_and_floors(config, kind, data)
-    return PreparedRun(config, kind, data, manifest, tracking_uri, tables, inputs, floors, depth_run)
+    inputs, floors = _inputs_and_floors(config, data, tables)
+    return PreparedRun(config, kind, data, manifest, tracking_uri, tables, inputs, floors, depth_run), tracker
 
 
 def resolve_depth_run(config: RunConfig, tracking_uri: str, manifest: dict):
@@ -119,11 +125,19 @@ def _split_key(config: RunConfig) -> tuple:
     return tuple(c.train_splits), c.train_limit, c.held_out, config.seed, config.data
 
 
+def _needed_splits(kind: str) -> tuple[str, ...]:
+    return ("train", "test") if kind == "rule" else ("train", "val", "test")  # a network validates
+
+
+def _inputs_and_floors(config: RunConfig, data: Path, tables: dict) -> tuple[dict, dict]:
+    """(evaluator inputs of the test pushes, floor metrics fitted on the training split)."""
+    inputs = evaluation_inputs(data, tables["test"])
+    return inputs, score_floors(tables["train"], tables["test"], config.seed, data, **inputs)
+
+
 def _tables_and_floors(config: RunConfig, kind: str, data: Path) -> tuple[dict, dict, dict]:
     """(split tables, evaluator inputs of the test pushes, floor metrics): DatasetError names an empty split."""
-    need = ("train", "test") if kind == "rule" else ("train", "val", "test")  # a network validates
     table = load_pushes(data)
-    check_labels(table, data)  # an edited table read with --no-verify: a label that is no class
-    tables = split_tables(table, config.input, str(data), need)
-    inputs = evaluation_inputs(data, tables["test"])
-    return tables, inputs, score_floors(tables["train"], tables["test"], config.seed, data, **inputs)
+    check_labels(table, data)
+    tables = split_tables(table, config.input, str(data), _needed_splits(kind))
+    return (tables, *_inputs_and_floors(config, data, tables))

@@ -200,10 +200,12 @@ def run_experiment(config: RunConfig, *, tracking_uri: str | None = None, runs_d
     model_entry(config.model)  # UnknownModelError before the store is touched
     uri = resolve_tracking_uri(tracking_uri, runs_dir)
     check_tracking_uri(uri, runs_dir)  # scheme, writable folders, a live server: before any dataset or run
-    if uri.startswith("sqlite:///"):
-        Path(uri[len("sqlite:///"):]).parent.mkdir(parents=True, exist_ok=True)
-    tracker = Tracker(uri)
-    prepared = prepare_run(config, uri, tracker, resume=resume, progress=progress)
+    def open_tracker() -> Tracker:  # creates a new store: only once the dataset has passed (prepare_run)
+        if uri.startswith("sqlite:///"):
+            Path(uri[len("sqlite:///"):]).parent.mkdir(parents=True, exist_ok=True)
+        return Tracker(uri)
+
+    prepared, tracker = prepare_run(config, uri, open_tracker, resume=resume, progress=progress)
     run_id, config, resume_ckpt, run_dir, lock = _open_run(tracker, prepared.config, prepared.manifest, runs_dir,
                                                            resume)
     prepared = prepared.for_config(config)  # a resumed run: its saved config
