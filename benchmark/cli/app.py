@@ -70,7 +70,7 @@ EXAMPLES = {  # one line per sub-command a newcomer starts with
     "data show": "data/tiny --sample 0 --out push.png",
     "run": "--model force_lookup --data data/tiny",
     "models": "--profile quick",
-    "simulate": "--scene data/tiny/scenes/proc-000000/scene.json --object 3 --point 2.392,4.655,0.437 --force=-0.097,-0.077,0",
+    "simulate": "--data data/tiny --push proc-000000/4/0/3",  # a stored push; or --scene/--object/--point/--force
     "evaluate": "--data data/tiny --predictions runs/<id>/predictions/test_predictions.parquet",
     "leaderboard": "--with-records leaderboards/results --out runs/leaderboard",
     "sweep": "--models alexnet,force_lookup --seeds 0,1,2 --data data/tiny",
