@@ -331,8 +331,9 @@ class Tracker:
         """The local folder of this run's artifacts under ``artifact_path``, or None for a remote store."""
         from urllib.parse import unquote, urlparse
 
-        uri = self.client.get_run(self.run_id).info.artifact_uri
-        parsed = urlparse(uri)
+        if getattr(self, "_artifact_uri", (None, None))[0] != self.run_id:  # one look-up per run, not per file
+            self._artifact_uri = (self.run_id, self.client.get_run(self.run_id).info.artifact_uri)
+        parsed = urlparse(self._artifact_uri[1])
         if parsed.scheme not in ("", "file") or (parsed.netloc not in ("", "localhost")):
             return None
         root = Path(unquote(parsed.path))

@@ -148,15 +148,12 @@ def _seeds(text: str) -> list[int]:
 
 def _dataset(args, model: str) -> str:
     """The dataset folder of the sweep (the default one is built on first use), resolved once for every run."""
-    from benchmark.data.format import load_pushes
-    from benchmark.inputs.config import split_tables
     from benchmark.train.config import resolve_config
-    from benchmark.train.prepare import ensure_dataset
+    from benchmark.train.prepare import ensure_dataset, split_dataset
 
     config = resolve_config(model, args.profile, {"data": args.data}, args.set)
     data = ensure_dataset(config, progress=not args.quiet)
-    need = ("train", "test") if model_entry(model).kind == "rule" else ("train", "val", "test")
-    split_tables(load_pushes(data), config.input, str(data), need)  # an empty split: one line, before any run
+    split_dataset(config, model_entry(model).kind, data)  # an empty split: one line, before any run
     return str(data)
 
 

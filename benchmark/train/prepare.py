@@ -53,7 +53,8 @@ class PreparedRun:
         if _split_key(config) == _split_key(self.config):
             return PreparedRun(config, self.kind, self.data, self.manifest, self.tracking_uri, self.tables,
                                self.eval_inputs, self.floors, self.depth_run)
-        tables, inputs, floors = _tables_and_floors(config, self.kind, self.data)
+        tables = split_dataset(config, self.kind, self.data)
+        inputs, floors = _inputs_and_floors(config, self.data, tables)
         return PreparedRun(config, self.kind, self.data, self.manifest, self.tracking_uri, tables, inputs, floors,
                            resolve_depth_run(config, self.tracking_uri, self.manifest))
 
@@ -92,9 +93,7 @@ def prepare_run(config: RunConfig, tracking_uri: str, open_tracker, *, resume=No
     manifest = verify_dataset(data) if config.verify else load_manifest(data)
     check_push_columns(data)  # the table's schema
     config.data = str(data)
-    table = load_pushes(data)
-    check_labels(table, data)  # an edited table read with --no-verify: a label that is no class
-    tables = split_tables(table, config.input, str(data), _needed_splits(kind))  # an empty split: refused here
+    tables = split_dataset(config, kind, data)  # a label that is no class, an empty split: refused here
     tracker = open_tracker()
     factory = model_entry(config.model).factory
     if kind == "rule" and resume is None and hasattr(factory, "prepare"):  # the nearest neighbour: features_from
@@ -125,19 +124,17 @@ def _split_key(config: RunConfig) -> tuple:
     return tuple(c.train_splits), c.train_limit, c.held_out, config.seed, config.data
 
 
-def _needed_splits(kind: str) -> tuple[str, ...]:
-    return ("train", "test") if kind == "rule" else ("train", "val", "test")  # a network validates
+def split_dataset(config: RunConfig, kind: str, data: Path) -> dict:
+    """The push table of ``data`` split by the one rule (``inputs.config.split_tables``) for a ``kind`` run: a
+    rule needs train and test, a network validates too. DatasetError names a label that is no class (an edited
+    table read with --no-verify) or an empty split."""
+    table = load_pushes(data)
+    check_labels(table, data)
+    need = ("train", "test") if kind == "rule" else ("train", "val", "test")
+    return split_tables(table, config.input, str(data), need)
 
 
 def _inputs_and_floors(config: RunConfig, data: Path, tables: dict) -> tuple[dict, dict]:
     """(evaluator inputs of the test pushes, floor metrics fitted on the training split)."""
     inputs = evaluation_inputs(data, tables["test"])
     return inputs, score_floors(tables["train"], tables["test"], config.seed, data, **inputs)
-
-
-def _tables_and_floors(config: RunConfig, kind: str, data: Path) -> tuple[dict, dict, dict]:
-    """(split tables, evaluator inputs of the test pushes, floor metrics): DatasetError names an empty split."""
-    table = load_pushes(data)
-    check_labels(table, data)
-    tables = split_tables(table, config.input, str(data), _needed_splits(kind))
-    return (tables, *_inputs_and_floors(config, data, tables))
