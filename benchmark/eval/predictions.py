@@ -131,15 +131,18 @@ def subset_table(scores: dict[str, dict], key: str = "exact"):
 
     first = next(iter(scores.values()))
     subsets = [s for s in SUBSET_ORDER if f"{s}/n" in first]
-    rows = {"all": {"n": int(first.get("n", 0)), **{name: 100.0 * m.get(key, float("nan"))
-                                                      for name, m in scores.items()}}}
-    for s in subsets:
-        rows[s] = {"n": int(first[f"{s}/n"]), **{name: 100.0 * m.get(f"{s}/{key}", float("nan"))
-                                               if m.get(f"{s}/{key}") is not None else float("nan")
-                                               for name, m in scores.items()}}
-    out = pd.DataFrame.from_dict(rows, orient="index") if subsets else pd.DataFrame()
-    if subsets:
-        out.index.name = f"test {key} (%) by subset"
+    if not subsets:
+        return pd.DataFrame()
+
+    def percent(m: dict, name: str) -> float:  # a metric the evaluator left undefined (None) is NaN
+        value = m.get(name)
+        return float("nan") if value is None else 100.0 * value
+
+    rows = {prefix.rstrip("/") or "all": {"n": int(first[f"{prefix}n"]), **{name: percent(m, f"{prefix}{key}")
+                                                             for name, m in scores.items()}}
+            for prefix in ["", *(f"{s}/" for s in subsets)]}
+    out = pd.DataFrame.from_dict(rows, orient="index")
+    out.index.name = f"test {key} (%) by subset"
     return out.round(2)
 
 
