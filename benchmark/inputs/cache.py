@@ -23,8 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from benchmark.data.format import load_manifest, load_pushes
-from benchmark.errors import DatasetError
-from benchmark.files.atomic import atomic_folder, clean_stale_temporaries, write_json
+from benchmark.errors import DatasetError, UserError
+from benchmark.files.atomic import atomic_folder, check_output_folder, clean_stale_temporaries, write_json
 from benchmark.files.images import read_depth, read_rgb
 from benchmark.files.user_cache import user_cache_dir
 from benchmark.inputs.config import as_size
@@ -59,15 +59,12 @@ def default_root(dataset_dir: Path) -> Path:
 
 
 def _writable(folder: Path) -> bool:
-    """Whether a file can be created in ``folder`` (probed: permission bits, read-only mounts and ACLs count)."""
-    import tempfile
-
+    """Whether a file can be created in ``folder`` (``files.atomic.check_output_folder``'s probe: permission
+    bits, read-only mounts and ACLs count)."""
     try:
-        fd, name = tempfile.mkstemp(prefix=".probe-", dir=folder)
-    except OSError:
+        check_output_folder(folder, "input cache")
+    except UserError:
         return False
-    os.close(fd)
-    os.unlink(name)
     return True
 
 
