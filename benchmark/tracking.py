@@ -355,7 +355,15 @@ class Tracker:
         dataset = MetaDataset(source,
                               name=f"forscene-{manifest.get('source', 'dataset')}", digest=dataset_key(manifest)[:12])
         tags = [InputTag("mlflow.data.context", "train"), *(InputTag(f"pushes.{k}", str(n)) for k, n in splits.items())]
-        self.client.log_inputs(self.run_id, datasets=[DatasetInput(dataset._to_mlflow_entity(), tags=tags)])
+        entry = [DatasetInput(dataset._to_mlflow_entity(), tags=tags)]
+        try:
+            self.client.log_inputs(self.run_id, datasets=entry)
+        except Exception as e:  # noqa: BLE001
+            if "UNIQUE constraint" not in str(e):
+                raise
+            # runs started together (a Ray sweep) inserted the same dataset row at once: it exists now, so the
+            # second attempt links this run to it
+            self.client.log_inputs(self.run_id, datasets=entry)
 
     def log_text(self, text: str, artifact_file: str) -> None:
         self.client.log_text(self.run_id, text, artifact_file)
