@@ -263,10 +263,13 @@ def run_folder(run, runs_dir: str | os.PathLike) -> Path:
 
 
 def reap_dead_runs(uri: str, runs_dir: str | os.PathLike = "runs", experiment: str = "forscene-bench",
-                   found_by: str = "forscene-bench") -> list[str]:
-    """Mark FAILED every RUNNING run of ``experiment`` whose lock file exists and is not held (its process died),
-    with the tags ``forscene.ended = process died`` and ``forscene.ended_detail``; returns their ids. Runs without
-    a lock file are left as they are. A SQLite store that does not exist yet is not created."""
+                   found_by: str = "forscene-bench", *, status: str = "FAILED", why: str = DIED,
+                   started_after: float | None = None) -> list[str]:
+    """Mark ``status`` (FAILED) every RUNNING run of ``experiment`` whose lock file exists and is not held (its
+    process died), with the tags ``forscene.ended = why`` (``process died``) and ``forscene.ended_detail``;
+    returns their ids. Runs without a lock file are left as they are. A SQLite store that does not exist yet is
+    not created. ``started_after`` (seconds since the epoch): only runs started since (a stopped Ray sweep marks
+    the runs its force-cancelled tasks left KILLED: ``engines.ray_engine.SweepRunner.stop``)."""
     if not SUPPORTED:
         return []
     if uri.startswith("sqlite:///") and not Path(uri[len("sqlite:///"):]).is_file():
@@ -281,8 +284,10 @@ def reap_dead_runs(uri: str, runs_dir: str | os.PathLike = "runs", experiment: s
     if exp is None:
         return []
     running, token = [], None
+    query = "attributes.status = 'RUNNING'" + (f" and attributes.start_time >= {int(started_after * 1000)}"
+                                               if started_after is not None else "")
     while True:
-        page = client.search_runs([exp.experiment_id], filter_string="attributes.status = 'RUNNING'",
+        page = client.search_runs([exp.experiment_id], filter_string=query,
                                   max_results=1000, page_token=token)
         running += list(page)
         token = page.token
@@ -295,12 +300,125 @@ def reap_dead_runs(uri: str, runs_dir: str | os.PathLike = "runs", experiment: s
             if state != "free" or client.get_run(run.info.run_id).info.status != "RUNNING":
                 continue  # alive, an older run without a lock, or it changed while we looked
             now = datetime.now(timezone.utc).isoformat(timespec="seconds")
-            client.set_tag(run.info.run_id, ENDED_TAG, DIED)
+            client.set_tag(run.info.run_id, ENDED_TAG, why)
             client.set_tag(run.info.run_id, ENDED_DETAIL_TAG,
                            f"{describe(info)}; lock {lock_path(run_dir)} not held; found by {found_by} at {now}")
-            client.set_terminated(run.info.run_id, status="FAILED")
+            client.set_terminated(run.info.run_id, status=status)
         print(f"[forscene-bench] run {run.info.run_id} was RUNNING but its process died ({describe(info)}): "
-              "marked FAILED (resume it with `forscene-bench run --resume " + run.info.run_id + "`)",
+              f"marked {status} (resume it with `forscene-bench run --resume " + run.info.run_id + "`)",
               file=sys.stderr, flush=True)
         reaped.append(run.info.run_id)
     return reaped
+
+
+# ---- a watchdog: what a command started dies with it, SIGKILL included -------------------------------------
+def process_table() -> dict[int, tuple[int, str]]:
+    """{pid: (parent pid, start time in clock ticks)} of every process (Linux ``/proc``; empty elsewhere)."""
+    table = {}
+    try:
+        entries = os.listdir("/proc")
+    except OSError:
+        return table
+    for entry in entries:
+        if not entry.isdigit():
+            continue
+        try:
+            stat = Path(f"/proc/{entry}/stat").read_text()
+        except OSError:  # ended while we looked
+            continue
+        fields = stat[stat.rindex(")") + 2:].split()  # after "pid (comm) ": state, ppid, ..., starttime (22nd)
+        table[int(entry)] = (int(fields[1]), fields[19])
+    return table
+
+
+def descendants(roots, table: dict[int, tuple[int, str]] | None = None) -> dict[int, str]:
+    """{pid: start time} of the processes ``roots`` and every process below them."""
+    table = process_table() if table is None else table
+    children: dict[int, list[int]] = {}
+    for pid, (ppid, _) in table.items():
+        children.setdefault(ppid, []).append(pid)
+    found: dict[int, str] = {}
+    todo = [int(r) for r in roots if int(r) in table]
+    while todo:
+        pid = todo.pop()
+        if pid not in found:
+            found[pid] = table[pid][1]
+            todo += children.get(pid, [])
+    return found
+
+
+def end_processes(noted: dict[int, str], grace_s: float = 2.0) -> list[int]:
+    """SIGTERM to every process of ``noted`` ({pid: start time}) still alive with that start time (not a new
+    process that reuses the pid), SIGKILL to those left after ``grace_s``; returns the pids signalled."""
+    import signal
+
+    def alive() -> list[int]:
+        table = process_table()
+        return [pid for pid, start in noted.items() if table.get(pid, (0, None))[1] == start]
+
+    signalled = alive()
+    for sig, wait in ((signal.SIGTERM, grace_s), (signal.SIGKILL, 0.0)):
+        for pid in alive():
+            with contextlib.suppress(OSError):
+                os.kill(pid, sig)
+        end = time.monotonic() + wait
+        while wait and alive() and time.monotonic() < end:
+            time.sleep(0.05)
+    return signalled
+
+
+def watch(fd: int, roots, interval_s: float = 0.5, grace_s: float = 2.0) -> None:
+    """A watchdog's loop (:class:`Watchdog` runs it in its own process): every ``interval_s`` it notes the
+    processes ``roots`` and their descendants; once ``fd`` (the read end of a pipe whose write end only the
+    watched command holds) reads end-of-file, the command has ended, however it ended, and every noted process
+    still alive is ended (:func:`end_processes`). SIGINT, SIGTERM and SIGHUP are ignored (a Ctrl-C or a
+    scheduler's SIGTERM to the whole process group must not end the watchdog before the command)."""
+    import select
+    import signal
+
+    for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(s, signal.SIG_IGN)
+    noted: dict[int, str] = {}
+    while True:
+        noted.update(descendants(roots))
+        ready, _, _ = select.select([fd], [], [], interval_s)
+        if ready and not os.read(fd, 64):
+            break
+    end_processes(noted, grace_s)
+
+
+class Watchdog:
+    """A process that ends ``roots`` and their descendants when this process ends (a return, an exception, a
+    signal or SIGKILL): it holds the read end of a pipe whose write end only this process holds, and reads
+    end-of-file when this process closes it (:meth:`close`) or dies. POSIX only; elsewhere it does nothing."""
+
+    def __init__(self, roots, interval_s: float = 0.5, grace_s: float = 2.0):
+        import subprocess
+
+        self.proc, self._fd = None, None
+        roots = [int(r) for r in roots]
+        if not SUPPORTED or not roots:
+            return
+        read, self._fd = os.pipe()
+        code = ("import sys; from benchmark.liveness import watch; "
+                "watch(int(sys.argv[1]), [int(p) for p in sys.argv[2].split(',')], float(sys.argv[3]), "
+                "float(sys.argv[4]))")
+        package_root = str(Path(__file__).resolve().parents[1])
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [package_root, os.environ.get("PYTHONPATH")]))}
+        try:
+            self.proc = subprocess.Popen([sys.executable, "-c", code, str(read), ",".join(map(str, roots)),
+                                          str(interval_s), str(grace_s)], pass_fds=(read,), stdin=subprocess.DEVNULL,
+                                         start_new_session=True, env=env)
+        finally:
+            os.close(read)
+
+    def close(self, timeout_s: float = 10.0) -> None:
+        """This process is done with ``roots``: the watchdog ends what is left of them, and is waited for."""
+        import subprocess
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+        if self.proc is not None:
+            with contextlib.suppress(subprocess.TimeoutExpired):  # it goes on by itself
+                self.proc.wait(timeout=timeout_s)
+            self.proc = None

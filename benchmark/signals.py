@@ -29,7 +29,10 @@ _deferring = 0  # > 0 while a training loop stops at its next batch boundary ins
 
 
 class Interrupted(BaseException):
-    """The command was stopped by ``signum``; its exit code is 128 + ``signum``."""
+    """The command was stopped by ``signum``; its exit code is 128 + ``signum``. ``run_id``: the MLflow run it
+    stopped, where one is known (``sweep.run_one`` sets it)."""
+
+    run_id: str | None = None
 
     def __init__(self, signum: int):
         self.signum = int(signum)
@@ -73,6 +76,24 @@ def handle_signals() -> Iterator[None]:
         for s, h in previous.items():
             signal.signal(s, h)
         _pending, _deferring = None, 0
+
+
+@contextlib.contextmanager
+def kept_handlers() -> Iterator[None]:
+    """The Python handlers of SIGTERM and SIGINT as they were before the block, installed again after it (main
+    thread only). For a library that takes the signals while it starts: ``ray.init`` sets its own SIGTERM handler
+    (``sys.exit``) and its core worker a C-level one (a stack dump, then exit 15) that Python does not see;
+    ``signal.signal`` with the handler Python still reports puts Python's C-level handler back as well."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {s: signal.getsignal(s) for s in SIGNALS}
+    try:
+        yield
+    finally:
+        for s, h in previous.items():
+            if h is not None:  # None: a handler not installed from Python, nothing to put back
+                signal.signal(s, h)
 
 
 def pending() -> int | None:

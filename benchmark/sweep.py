@@ -44,6 +44,7 @@ from benchmark import console
 from benchmark.data.format import dataset_key, load_manifest, load_pushes
 from benchmark.errors import CheckpointError
 from benchmark.registry import model_entry
+from benchmark.signals import Interrupted
 from benchmark.train.config import RunConfig, flat_params, resolve_config
 
 PAPER_HELD_OUT = ("chair", "table", "desk", "pillow", "sofa_chair", "sofa", "bed", "box", "garbage_bin", "shelf")
@@ -167,11 +168,13 @@ def run_one(config: RunConfig, *, tracking_uri: str, runs_dir="runs", sweep_id: 
             log(f"cannot resume run {resume} ({e}); starting {config.model} seed {config.seed} again")
             result = run_experiment(config, tracking_uri=tracking_uri, runs_dir=runs_dir, progress=progress)
         run_id = result.run_id
-    except BaseException:
+    except BaseException as e:
         failed = [r for r in matching_runs(tracker.client, tracker.experiment_id, wanted, checksum)
                   if r.info.status in UNFINISHED]
         if failed and sweep_id:
             _tag_child(tracker.client, failed[0].info.run_id, sweep_id, parent_run_id)
+        if failed and isinstance(e, Interrupted):
+            e.run_id = failed[0].info.run_id  # the run it stopped (KILLED), for the sweep's record
         raise
     if sweep_id:
         _tag_child(tracker.client, run_id, sweep_id, parent_run_id)
@@ -264,7 +267,9 @@ def run_sweep(kind: str, configs: list[RunConfig], spec: dict, *, tracking_uri: 
     once; the outcomes are still gathered and reported in order.
 
     ``spec``: what the sweep is (its id is its hash); ``dataset_checksum`` is added. A failing config is
-    reported and the others still run; Ctrl-C stops the sweep (the parent is marked KILLED)."""
+    reported and the others still run; SIGINT / SIGTERM (``benchmark.signals``) stop the sweep: the run going on
+    ends KILLED, a runner with a ``stop()`` method (the Ray engine) stops its runs (the outcomes it returns are
+    recorded in ``sweep.json``), and the parent is marked KILLED."""
     from benchmark.tracking import Tracker
 
     spec = {"kind": kind, **spec, "dataset_checksum": dataset_key(load_manifest(configs[0].data)) if configs else ""}
@@ -275,7 +280,7 @@ def run_sweep(kind: str, configs: list[RunConfig], spec: dict, *, tracking_uri: 
     log(f"sweep {sweep_id} ({kind}, {len(configs)} runs), parent run {parent} in {tracking_uri}")
     for c, why in result.skipped_categories.items():
         log(f"category {c!r} not swept: {why}")
-    status = "FAILED"
+    status, config = "FAILED", None
     try:
         if hasattr(runner, "submit"):  # an engine that runs configs at once (engines.ray_engine.SweepRunner)
             runner.submit(configs, tracking_uri=tracking_uri, runs_dir=runs_dir, sweep_id=sweep_id, parent_run_id=parent)
@@ -289,8 +294,12 @@ def run_sweep(kind: str, configs: list[RunConfig], spec: dict, *, tracking_uri: 
             result.outcomes.append(outcome)
             log(f"[{i}/{len(configs)}] {what}: {outcome.status} {outcome.run_id}{' ' + outcome.error if outcome.error else ''}")
         status = "FAILED" if result.failed else "FINISHED"
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, Interrupted) as e:
         status = "KILLED"
+        if config is not None and getattr(e, "run_id", None):  # the local run it stopped
+            result.outcomes.append(Outcome(e.run_id, "killed", config, str(e)))
+        if hasattr(runner, "stop"):
+            result.outcomes += runner.stop()
         raise
     finally:
         tracker.log_text(json.dumps({"sweep_id": sweep_id, "spec": spec, "skipped_categories": result.skipped_categories,
