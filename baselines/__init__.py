@@ -10,4 +10,4 @@ nearest_neighbour_resnet).
 # importing a model module registers its models
 from baselines import cnn_rnn, feedback_net, physics_oracle, rules  # noqa: F401  (the paper's networks, the rules)
 from baselines import nearest_neighbour, regression  # noqa: F401  (the Table 1 baselines)
-from baselines import scene_features  # noqa: F401  (a ceiling: learned on ground-truth geometry)
+from baselines import depth_geometry, scene_features  # noqa: F401  (geometry from the depth; a ceiling)
