@@ -49,9 +49,10 @@ RECORD_TAGS = ("hardware", "package.version", "git.commit", "forscene.profile", 
                "hardware.threads", "hardware.platform", "forscene.protocol", "forscene.selection",
                "forscene.test_time_augmentation", "forscene.submission")
 # Rules re-scored but not re-fitted by --rerun-rules: the nearest neighbours read a trained network's features;
-# scene_features is a learned model (gradient-boosted trees) whose bit-identical re-fit on another CPU nothing
-# promises (on one machine it is: tests/test_scene_features.py; 1 and 2 threads gave the same 10,626 predictions).
-NOT_RERUN = ("nearest_neighbour", "scene_features")
+# scene_features and depth_geometry are learned models (gradient-boosted trees) whose bit-identical re-fit on
+# another CPU nothing promises (on one machine they are: tests/test_scene_features.py, tests/test_depth_geometry.py;
+# scene_features on 1 and 2 threads gave the same 10,626 predictions), and each re-fit costs minutes.
+NOT_RERUN = ("nearest_neighbour", "scene_features", "depth_geometry")
 
 
 def method_folder(label: str) -> str:
