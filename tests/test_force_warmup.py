@@ -133,3 +133,52 @@ def test_the_warm_up_reports_its_progress(tmp_path):
     lines = []
     cached_warm_up(_tower(0), tmp_path, FRAMES, (64, 64), 6.0, steps=10, seed=4, batch_size=4, report=lines.append)
     assert len(lines) == 9 and lines[0].startswith("force warm-up: step 1/10") and "to go" in lines[-1]
+
+
+def test_sigterm_during_the_warm_up_stops_the_run_at_once(tiny_dataset, tmp_path, user_cache):
+    """A real SIGTERM to `forscene-bench run` while the force tower warms up (issue 29): exit 143 within seconds,
+    one line, the run KILLED, no warmed tower cached (a later run warms up again)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import threading
+    import time
+    from pathlib import Path
+
+    from conftest import tiny_sets
+
+    from benchmark.tracking import Tracker
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    sets = tiny_sets(force_warmup_steps=50000, checkpoint_every_n_steps=100000)  # a warm-up of minutes
+    cli = str(Path(sys.executable).with_name("forscene-bench"))
+    environ = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
+    cached = set((user_cache / "force_warmup").glob("*"))
+    proc = subprocess.Popen([cli, "run", "--model", "alexnet", "--data", str(tiny_dataset), "--tracking-uri", uri,
+                             "--runs-dir", str(tmp_path / "runs"), "--max-steps", "100000", "--no-progress",
+                             "--no-verify", *[arg for s in sets for arg in ("--set", s)]],
+                            cwd=tmp_path, env=environ, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lines: list[str] = []
+    threading.Thread(target=lambda: lines.extend(proc.stderr), daemon=True).start()
+    try:
+        end = time.monotonic() + 180
+        while not any("force tower: warming up" in line for line in list(lines)):
+            assert proc.poll() is None and time.monotonic() < end, "".join(lines)[-3000:]
+            time.sleep(0.05)
+        time.sleep(2.0)  # some warm-up steps
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        rc = proc.wait(timeout=60)
+        stopped_s = time.monotonic() - t0
+    finally:
+        proc.kill()
+    text = "".join(lines)
+    assert rc == 143, text[-3000:]
+    assert stopped_s < 10, stopped_s
+    assert "Traceback" not in text and "training alexnet" not in text, text[-3000:]
+    assert [line for line in text.splitlines() if line.startswith("forscene-bench:")] == [
+        "forscene-bench: stopped by SIGTERM"]
+    (run_dir,) = (tmp_path / "runs").iterdir()
+    assert Tracker(uri).get_run(run_dir.name).info.status == "KILLED"
+    assert set((user_cache / "force_warmup").glob("*")) == cached  # no tower, no temporary left
