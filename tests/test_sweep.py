@@ -244,6 +244,43 @@ def test_a_failing_config_is_reported_and_the_rest_still_runs(tiny_dataset, uri)
     assert parent.info.status == "FAILED"
 
 
+@pytest.mark.parametrize("with_stop", [False, True], ids=["local", "engine-with-stop"])
+def test_a_signal_stops_the_sweep_and_marks_its_parent_killed(tiny_dataset, uri, tmp_path, with_stop):
+    """What a SIGTERM does to a sweep (issue 29): the Interrupted of the run going on (its run id on it) stops the
+    loop, a runner's stop() (the Ray engine's) is called and its outcomes recorded, the parent ends KILLED (it
+    was FAILED), and sweep.json names the killed runs. (tests/test_signals_ray.py sends the real signal.)"""
+    from benchmark.signals import Interrupted
+    from benchmark.sweep import Outcome
+
+    configs = [resolve_config("most_frequent", "quick", {"seed": s, "data": str(tiny_dataset)}) for s in (0, 1, 2)]
+
+    class Runner:
+        stopped = False
+
+        def __call__(self, config, **kwargs):
+            if config.seed == 1:
+                e = Interrupted(15)
+                e.run_id = "stopped1"
+                raise e
+            return Outcome(f"fake{config.seed}", "ran", config)
+
+    runner = Runner()
+    if with_stop:
+        def stop():
+            runner.stopped = True
+            return [Outcome("stopped2", "killed", configs[2], "stopped by SIGINT")]
+        runner.stop = stop
+    with pytest.raises(Interrupted):
+        run_sweep("grid", configs, {"models": ["most_frequent"], "seeds": [0, 1, 2]}, tracking_uri=uri, runner=runner)
+    assert runner.stopped == with_stop
+    (parent,) = runs_of(uri)
+    assert parent.info.status == "KILLED"
+    path = MlflowClient(uri).download_artifacts(parent.info.run_id, "sweep.json", str(tmp_path))
+    children = json.loads(Path(path).read_text())["children"]
+    assert [(c["run_id"], c["status"]) for c in children] == [("fake0", "ran"), ("stopped1", "killed")] + (
+        [("stopped2", "killed")] if with_stop else [])
+
+
 # ------------------------------------------------------------------------- runs resolved when they start
 
 
