@@ -44,6 +44,12 @@ def cmd_depth_train(args) -> int:
     config = resolve_depth_config(args.profile, {"seed": args.seed, "max_steps": args.max_steps,
                                                  "pretrained": args.pretrained, "data": args.data,
                                                  "verify": False if args.no_verify else None}, args.set)
+    if str(config.pretrained).lower() != "none":
+        from benchmark.depth.model import DepthNet
+
+        # read (weights only) before the run exists: a file that is no state dict, or ImageNet weights offline, is
+        # one line and leaves no FAILED run (train_depth loads them once the run has started)
+        DepthNet(config.pretrained, config.decoder_width)
     result = train_depth(config, tracking_uri=args.tracking_uri, runs_dir=args.runs_dir, progress=not args.quiet)
     keys = ("abs_rel", "sq_rel", "rmse", "rmse_log", "delta_1", "delta_2", "delta_3")
     print(f"{'':16s}" + "".join(f"{k:>10s}" for k in keys))

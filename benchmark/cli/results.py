@@ -148,12 +148,17 @@ def _seeds(text: str) -> list[int]:
 
 def _dataset(args, model: str) -> str:
     """The dataset folder of the sweep (the default one is built on first use), resolved once for every run."""
+    from benchmark.data.format import check_push_columns
+    from benchmark.data.verify import verify_dataset
     from benchmark.train.config import resolve_config
     from benchmark.train.prepare import ensure_dataset, split_dataset
 
     config = resolve_config(model, args.profile, {"data": args.data}, args.set)
     data = ensure_dataset(config, progress=not args.quiet)
     split_dataset(config, model_entry(model).kind, data)  # an empty split: one line, before any run
+    check_push_columns(data)
+    if config.verify:  # an edited file: one line naming it, before the parent run (each run verifies it again)
+        verify_dataset(data)
     return str(data)
 
 
@@ -176,6 +181,20 @@ def _uri(args) -> str:
     uri = resolve_tracking_uri(args.tracking_uri, args.runs_dir)
     check_tracking_uri(uri, args.runs_dir)
     return uri
+
+
+def _check_weights(configs) -> None:
+    """Every ``pretrained`` file of the sweep's networks read once (weights only) before the parent run exists: a
+    file that is no state dict, or ImageNet weights offline, is one line here, not a failed run per config."""
+    seen = set()
+    for config in configs:
+        key = (config.model, str(config.pretrained))
+        if key in seen or model_entry(config.model).kind == "rule" or str(config.pretrained).lower() == "none":
+            continue
+        seen.add(key)
+        from benchmark.train.recipe import build_model
+
+        build_model(config)  # PretrainedWeightsError, as prepare_run gives it
 
 
 def _reap(args) -> None:
@@ -202,6 +221,7 @@ def cmd_sweep_grid(args) -> int:
     data = _dataset(args, models[0])
     configs = grid_configs(models, seeds, profile=args.profile, data=data, sets=args.set)
     spec = {"models": models, "seeds": seeds, "profile": args.profile, "sets": list(args.set)}
+    _check_weights(configs)
     _reap(args)
     return _report(run_sweep("grid", configs, spec, tracking_uri=_uri(args), runs_dir=args.runs_dir,
                              progress=not args.quiet, runner=_made(make_runner)))
@@ -223,6 +243,7 @@ def cmd_sweep_held_out(args) -> int:
     configs, skipped = held_out_configs(args.model, categories, seeds, profile=args.profile, data=data, sets=args.set)
     spec = {"model": args.model, "categories": categories, "seeds": seeds, "profile": args.profile,
             "sets": list(args.set)}
+    _check_weights(configs)
     _reap(args)
     return _report(run_sweep("held-out", configs, spec, tracking_uri=_uri(args), runs_dir=args.runs_dir,
                              progress=not args.quiet, skipped_categories=skipped, runner=_made(make_runner)))
