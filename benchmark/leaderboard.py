@@ -1058,6 +1058,13 @@ def read_expected(expected_csv):
                             f"{row['expected']!r} and {row['tolerance']!r}")
         if not str(row["dataset"]).strip():
             raise UserError(f"{where}: field 'dataset' is empty (a dataset ID prefix, e.g. 3bf7692f6666)")
+        if not str(row["method"]).strip():
+            raise UserError(f"{where}: field 'method' is empty (a leaderboard row, e.g. force_lookup)")
+        metrics = HELD_OUT_METRICS if str(row["held_out"]).strip() else COLUMNS
+        if row["metric"] not in metrics:
+            raise UserError(f"{where}: unknown metric {row['metric']!r} for a "
+                            f"{'held-out' if metrics is HELD_OUT_METRICS else 'main'} table row; one of "
+                            f"{', '.join(metrics)}")
     return exp
 
 

@@ -37,6 +37,9 @@ from benchmark.files.atomic import check_output_folder
 EXPERIMENT = "forscene-bench"
 DEFAULT_RUNS_DIR = "runs"
 RESUMABLE = ("RUNNING", "FAILED", "KILLED")  # statuses of runs that did not finish
+NAME_MAX = 250  # characters of a run name or a tag key (MLflow's MAX_ENTITY_KEY_LENGTH)
+TAG_VALUE_MAX = 8000  # characters of a tag value (MLflow's MAX_TAG_VAL_LENGTH)
+CUT_MARK = " [cut]"
 
 
 def default_tracking_uri(runs_dir: str | os.PathLike = DEFAULT_RUNS_DIR) -> str:
@@ -244,6 +247,28 @@ def _postgres_lock(uri: str):
         engine.dispose()
 
 
+def check_run_labels(run_name: str | None, tags: dict[str, str]) -> None:
+    """UserError unless the run name and every tag key are one line of at most NAME_MAX characters and every tag
+    value is at most TAG_VALUE_MAX characters (what MLflow accepts: past it, MLflow fails once the run exists)."""
+    def one_line(text: str, what: str) -> None:
+        if len(text) > NAME_MAX or "\n" in text or "\r" in text:
+            raise UserError(f"{what} {text[:80]!r}{'...' if len(text) > 80 else ''}: must be one line of at most "
+                            f"{NAME_MAX} characters")
+
+    if run_name is not None:
+        one_line(run_name, "MLflow run name")
+    for key, value in tags.items():
+        one_line(key, "MLflow tag")
+        if len(value) > TAG_VALUE_MAX:
+            raise UserError(f"MLflow tag {key!r}: its value has {len(value):,} characters, more than MLflow's "
+                            f"{TAG_VALUE_MAX:,}")
+
+
+def _bounded(value: str) -> str:
+    """A tag value set on a live run (an error text, a path): cut to TAG_VALUE_MAX rather than fail the run."""
+    return value if len(value) <= TAG_VALUE_MAX else value[:TAG_VALUE_MAX - len(CUT_MARK)] + CUT_MARK
+
+
 class Tracker:
     """One MLflow run, driven through ``MlflowClient`` (no global mlflow state: tests and runs can coexist)."""
 
@@ -262,7 +287,11 @@ class Tracker:
 
     # -- runs
     def start(self, run_name: str | None = None, tags: dict | None = None) -> str:
-        run = self.client.create_run(self.experiment_id, run_name=run_name, tags={k: str(v) for k, v in (tags or {}).items()})
+        """A new RUNNING run; its name and tags are checked first (:func:`check_run_labels`), so a refused one
+        creates no run."""
+        tags = {k: str(v) for k, v in (tags or {}).items()}
+        check_run_labels(run_name, tags)
+        run = self.client.create_run(self.experiment_id, run_name=run_name, tags=tags)
         self.run_id = run.info.run_id
         return self.run_id
 
@@ -296,7 +325,7 @@ class Tracker:
     def set_tags(self, tags: dict) -> None:
         from mlflow.entities import RunTag
 
-        self.client.log_batch(self.run_id, tags=[RunTag(k, str(v)) for k, v in tags.items()])
+        self.client.log_batch(self.run_id, tags=[RunTag(k, _bounded(str(v))) for k, v in tags.items()])
 
     def log_metrics(self, metrics: dict, step: int | None = None) -> None:
         """Numbers only (ints, floats; NaN kept as NaN); everything else is skipped."""

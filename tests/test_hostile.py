@@ -682,3 +682,59 @@ def test_a_database_uri_without_its_driver_names_the_package(tmp_path, monkeypat
     assert "secret" not in str(e.value)  # the password is not printed
     with pytest.raises(UserError, match=r"'psycopg' is not installed; pip install .*\[postgres\]"):
         check_tracking_uri("postgresql://u:p@db.example/mlflow", tmp_path / "runs")
+
+
+# ---- MLflow names and tags are bounded (issue 29, item 6) --------------------------------------------------
+@pytest.mark.parametrize("name, tags, says", [
+    ("two\nlines", {}, "MLflow run name"),
+    ("x" * 251, {}, "at most 250"),
+    ("ok", {"a\nb": "v"}, "MLflow tag"),
+    ("ok", {"big": "v" * 8001}, "8,001 characters"),
+])
+def test_a_run_name_or_tag_past_mlflows_bounds_creates_no_run(tmp_path, name, tags, says):
+    from benchmark.errors import UserError
+    from benchmark.tracking import Tracker
+
+    tracker = Tracker(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    with pytest.raises(UserError, match=says):
+        tracker.start(run_name=name, tags=tags)
+    assert tracker.client.search_runs([tracker.experiment_id]) == []
+
+
+def test_a_long_tag_on_a_live_run_is_cut_not_fatal(tmp_path):
+    from benchmark.tracking import CUT_MARK, TAG_VALUE_MAX, Tracker
+
+    tracker = Tracker(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    run_id = tracker.start(run_name="live")
+    tracker.set_tags({"forscene.error": "e" * 20000})  # an error text: recorded, cut to MLflow's bound
+    value = tracker.get_run(run_id).data.tags["forscene.error"]
+    assert len(value) == TAG_VALUE_MAX and value.endswith(CUT_MARK)
+
+
+# ---- leaderboard --check can fail (issue 29, item 6; NaN, negative, empty: tests/test_leaderboard.py) ------
+HEADER = "dataset,method,held_out,metric,expected,tolerance\n"
+
+
+@pytest.mark.parametrize("body, names", [
+    ("3bf7692f6666,,,exact,41.3,0.5\n", ["line 2", "'method' is empty"]),
+    ("3bf7692f6666,force_lookup,,exakt,41.3,0.5\n", ["line 2", "unknown metric 'exakt'", "main"]),
+    ("3bf7692f6666,force_lookup,,full_exact,41.3,0.5\n", ["unknown metric 'full_exact'", "main"]),
+    ("3bf7692f6666,force_lookup,chair,exact,41.3,0.5\n", ["unknown metric 'exact'", "held-out"]),
+    ("3bf7692f6666,force_lookup,,exact,inf,0.5\n", ["line 2", "finite"]),
+    ("3bf7692f6666,force_lookup,,exact,41.3,\n", ["line 2", "must be numbers"]),
+])
+def test_leaderboard_check_refuses_a_row_that_checks_nothing_before_writing(tmp_path, in_process, body, names):
+    (tmp_path / "expected.csv").write_text(HEADER + body)
+    proc = in_process("leaderboard", "--records", tmp_path / "no-records", "--out", tmp_path / "lb",
+                      "--check", tmp_path / "expected.csv", cwd=tmp_path)
+    refused(proc, "expected.csv", *names)
+    assert sorted(tree(tmp_path)) == ["expected.csv"]  # no --out folder, no store
+
+
+def test_a_check_row_without_runs_fails_the_check(tmp_path):
+    from benchmark.leaderboard import check
+
+    expected = tmp_path / "expected.csv"
+    expected.write_text(HEADER + "3bf7692f6666,force_lookup,,exact,41.3,0.5\n")
+    failures = check([], expected)  # a store with no runs: no dataset matches the row
+    assert len(failures) == 1 and "no dataset in the store matches" in failures[0]
