@@ -738,3 +738,16 @@ def test_a_check_row_without_runs_fails_the_check(tmp_path):
     expected.write_text(HEADER + "3bf7692f6666,force_lookup,,exact,41.3,0.5\n")
     failures = check([], expected)  # a store with no runs: no dataset matches the row
     assert len(failures) == 1 and "no dataset in the store matches" in failures[0]
+
+
+@pytest.mark.parametrize("args, names", [
+    (["run", "--model", "force_direction", "--set", "seed=!!python/name:os.system"], ["--set seed", "not valid YAML"]),
+    (["run", "--model", "force_direction", "--profile", "{work}/profile.yaml"], ["profile.yaml", "unreadable"]),
+])
+def test_a_yaml_error_is_one_line(tmp_path, in_process, args, names):
+    """YAML's errors quote the source over several lines: the command line prints them as one (issue 29, item 10)."""
+    (tmp_path / "profile.yaml").write_text("batch_size: !!binary xx\n")
+    args = [a.format(work=tmp_path) for a in args]
+    proc = in_process(*args, "--data", tmp_path / "no-dataset", "--runs-dir", tmp_path / "runs", cwd=tmp_path)
+    refused(proc, *names)
+    assert sorted(tree(tmp_path)) == ["profile.yaml"]

@@ -91,8 +91,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with handle_signals():  # SIGTERM / SIGINT: exit 128 + signal (143 / 130); see benchmark.signals
             return int(args.func(args) or 0)
-    except ForSceneError as e:
-        print(f"forscene-bench: error: {e}", file=sys.stderr)
+    except ForSceneError as e:  # one line, whatever the message holds (a YAML error quotes the source over lines)
+        print(f"forscene-bench: error: {' '.join(str(e).split())}", file=sys.stderr)
         return EXIT_USAGE
     except Interrupted as e:
         print(f"forscene-bench: {e}", file=sys.stderr)
