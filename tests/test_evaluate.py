@@ -4,12 +4,14 @@ comparison against a slow pure-Python reference on random data."""
 from __future__ import annotations
 
 import math
+import warnings
 from collections import Counter
 
 import numpy as np
+import pandas as pd
 import pytest
 
-from benchmark.labels.directions import DIRECTIONS, STOP
+from benchmark.errors import PredictionsError
 from benchmark.eval.metrics import (
     EDIT_KS,
     KNEAR_KS,
@@ -23,6 +25,8 @@ from benchmark.eval.metrics import (
     metric_names,
     most_frequent_sequence,
 )
+from benchmark.eval.predictions import PRED_COLUMNS, match_predictions
+from benchmark.labels.directions import DIRECTIONS, STOP
 
 S = STOP  # 17
 
@@ -446,3 +450,14 @@ def test_edit_distance_matches_reference_on_random_data():
     got = edit_distance(a, b)
     want = [_ref_levenshtein(_ref_moves(x), _ref_moves(y)) for x, y in zip(a.tolist(), b.tolist())]
     assert got.tolist() == want
+
+
+def test_a_huge_float_prediction_is_refused_naming_it_without_a_cast_warning():
+    test = pd.DataFrame({"push_id": ["a", "b"]})
+    df = pd.DataFrame({"push_id": ["a", "b"], **{c: [1.0, 17.0] for c in PRED_COLUMNS}})
+    assert match_predictions(df, test, "p.csv").tolist() == [[1] * 6, [17] * 6]  # integral floats are accepted
+    df.loc[1, "pred_3"] = 1e30
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # numpy's "invalid value encountered in cast" would be an error here
+        with pytest.raises(PredictionsError, match=r"p\.csv: .*0\.\.17, got 1e\+30"):
+            match_predictions(df, test, "p.csv")

@@ -23,7 +23,7 @@ The table (``TABLE`` below is the same, checked against this docstring by ``test
     simulate             -      -     -    -      -        y       -     -      -
     predict              -      -     -    y      y        y       -     -      y
     models               -      -     -    -      -        -       -     -      -
-    depth train          y      y     y    y      y        y       x     y      y
+    depth train          y      y     y    y      y        y       y     y      y
 
     y: applies and passes; x: applies, fails today (an xfail, strict); -: does not apply (skipped, reason below).
 
@@ -92,9 +92,7 @@ REASONS = {  # (command, case) -> why it does not apply; a command's "*" covers 
     ("models", "*"): "prints the registered models: reads no file",
     ("submit", "pickle"): "loads no checkpoint",
 }
-XFAIL = {  # (command, case) -> the bug, where a cell fails today
-    ("depth train", "empty"): "benchmark/depth/train.py builds the input cache inside the dataset (cache/64x64) "
-                              "before it finds the split empty: the refusal is one line, but a cache is left",
+XFAIL: dict = {  # (command, case) -> the bug, where a cell fails today (none now)
 }
 
 

@@ -325,12 +325,13 @@ def train_depth(config: DepthConfig, *, tracking_uri: str | None = None, runs_di
     manifest = verify_dataset(data) if config.verify else load_manifest(data)
     checksum = manifest["checksum"]
     table = load_pushes(data)
-    cache = InputCache(data, config.size).ensure(table, checksum)
-    rows = split_images(table, cache.image_index)
-    for split in ("train", "test"):
-        if len(rows[split]) == 0:
+    images = split_images(table, {p: i for i, p in enumerate(sorted(set(table["rgb_path"])))})
+    for split in ("train", "test"):  # before the input cache is built: a refused dataset is left as it was
+        if len(images[split]) == 0:
             raise DatasetError(f"{data}: no {split} images (the depth network is trained on the train split's images "
                                "and tested on the test split's)")
+    cache = InputCache(data, config.size).ensure(table, checksum)
+    rows = split_images(table, cache.image_index)
     if uri.startswith("sqlite:///"):
         Path(uri[len("sqlite:///"):]).parent.mkdir(parents=True, exist_ok=True)
     tracker = Tracker(uri, experiment=DEPTH_EXPERIMENT)

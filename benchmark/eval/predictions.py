@@ -76,6 +76,10 @@ def match_predictions(df, test_table, path) -> np.ndarray:
     arr = df.set_index(given)[PRED_COLUMNS].loc[ids.to_numpy()].to_numpy()
     if not np.issubdtype(arr.dtype, np.integer):
         if np.issubdtype(arr.dtype, np.floating) and np.isfinite(arr).all() and (arr == np.round(arr)).all():
+            outside = (arr < 0) | (arr > 17)  # checked before the cast: 1e30 would wrap to a negative int64
+            if outside.any():
+                raise PredictionsError(f"{path}: columns pred_0..pred_5 must hold class indices 0..17, got "
+                                       f"{arr[outside][0]:g}")
             arr = arr.astype(np.int64)
         else:
             raise PredictionsError(f"{path}: columns pred_0..pred_5 must hold integer class indices 0..17")
