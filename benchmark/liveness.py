@@ -19,6 +19,13 @@ Whoever only looks (:func:`probe`) holds the lock for a moment; an acquirer (and
 that finds it held while the process it records is not alive on this host looks again for ``WAIT_S`` seconds
 before calling it held.
 
+Hung, not dead: a process that is alive but stuck (a deadlock, a stalled network file system) keeps its lock.
+While a run trains, validates, tests or warms up its force tower it also touches ``runs/<run_id>/heartbeat``
+(:class:`Heartbeat`, at most every ``HEARTBEAT_EVERY_S`` seconds, from the loop itself, never from a thread that
+would beat on for a stuck loop). The refusal of a held run (:func:`in_use`, ``--resume``, a sweep meeting it)
+says how long ago it last beat, and past ``HUNG_S`` that it may be hung and how to stop it; nothing is ever
+ended for a stale heartbeat alone (a long evaluation on a slow machine is not a hang).
+
 Limits: flock is as good as the file system's: local disks and NFSv4 (Linux emulates flock with POSIX locks)
 carry it, a network mount with locking off does not. A child forked by the run (a DataLoader worker) shares the
 locked file until it exits. POSIX only (``fcntl``); elsewhere no lock is taken and nothing is reaped.
@@ -43,6 +50,9 @@ from benchmark.errors import ForSceneError
 from benchmark.files.atomic import pid_alive
 
 LOCK_NAME = "run.lock"  # in the run folder
+HEARTBEAT_NAME = "heartbeat"  # in the run folder: its modification time is the run's last sign of progress
+HEARTBEAT_EVERY_S = 10.0  # a beat at most this often
+HUNG_S = 600.0  # a held run whose last beat is older than this may be hung (the refusal says so)
 ENDED_TAG = "forscene.ended"  # why a run that did not end itself was ended ("process died")
 ENDED_DETAIL_TAG = "forscene.ended_detail"  # which process, which lock, found by whom and when
 DIED = "process died"
@@ -114,12 +124,61 @@ def describe(info: dict) -> str:
     return f"pid {info.get('pid', '?')} on {info.get('host', '?')}, started {info.get('started', '?')}"
 
 
+def heartbeat_path(run_dir: str | os.PathLike) -> Path:
+    return Path(run_dir) / HEARTBEAT_NAME
+
+
+class Heartbeat:
+    """``beat()`` touches the run folder's heartbeat file, at most every ``every_s`` seconds (the first call
+    always); an unwritable folder is ignored (the lock, not the heartbeat, decides who owns a run)."""
+
+    def __init__(self, run_dir: str | os.PathLike, every_s: float = HEARTBEAT_EVERY_S):
+        self.path = heartbeat_path(run_dir)
+        self.every_s = float(every_s)
+        self._last = -float("inf")
+
+    def beat(self, now: float | None = None) -> bool:
+        """Touch the file unless the last beat is under ``every_s`` old; whether it was touched."""
+        now = time.monotonic() if now is None else now
+        if now - self._last < self.every_s:
+            return False
+        self._last = now
+        try:
+            self.path.touch()
+            os.utime(self.path)
+        except OSError:
+            return False
+        return True
+
+
+def heartbeat_age(run_dir: str | os.PathLike, now: float | None = None) -> float | None:
+    """Seconds since the run last beat (by the file's modification time), None if it never did."""
+    try:
+        mtime = heartbeat_path(run_dir).stat().st_mtime
+    except OSError:
+        return None
+    return max(0.0, (time.time() if now is None else now) - mtime)
+
+
+def heartbeat_note(run_dir: str | os.PathLike, now: float | None = None) -> str:
+    """``; last heartbeat 12 s ago`` (and past ``HUNG_S`` the warning that it may be hung), or nothing."""
+    age = heartbeat_age(run_dir, now)
+    if age is None:
+        return ""
+    if age <= HUNG_S:
+        return f"; last heartbeat {age:.0f} s ago"
+    return (f"; no heartbeat for {age / 60:.0f} min: it may be hung (stop it with kill, its pid above, then "
+            "resume)")
+
+
 def in_use(run_id: str, path: Path, info: dict, prefix: str = "") -> RunInUseError:
-    """The refusal of a run whose lock ``path`` is held, naming the run and the pid its lock file records."""
+    """The refusal of a run whose lock ``path`` is held, naming the run, the pid its lock file records and how
+    long ago the run last beat (:class:`Heartbeat`)."""
     alive = "" if _alive_here(info) or info.get("host") != socket.gethostname() else \
         " (that pid no longer runs here, yet another process holds the lock)"
-    return RunInUseError(f"{prefix}run {run_id} is still running in another process ({describe(info)}{alive}; "
-                         f"its lock {path} is held): let it finish or stop it, then resume")
+    return RunInUseError(f"{prefix}run {run_id} is still running in another process ({describe(info)}{alive}"
+                         f"{heartbeat_note(path.parent)}; its lock {path} is held): let it finish or stop it, "
+                         "then resume")
 
 
 class RunLock:

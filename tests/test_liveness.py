@@ -291,3 +291,43 @@ def test_the_reaper_does_not_create_a_store(tmp_path):
 
     assert reap_dead_runs(f"sqlite:///{tmp_path / 'none' / 'mlflow.db'}", tmp_path / "runs") == []
     assert not (tmp_path / "none").exists()
+
+
+# ------------------------------------------------------------------------------------------------ heartbeat
+
+
+def test_a_heartbeat_beats_at_most_every_interval_and_ignores_an_unwritable_folder(tmp_path):
+    from benchmark.liveness import Heartbeat, heartbeat_age
+
+    heart = Heartbeat(tmp_path, every_s=10.0)
+    assert heartbeat_age(tmp_path) is None  # never beat
+    assert heart.beat(now=100.0) and (tmp_path / "heartbeat").exists()
+    assert not heart.beat(now=105.0)  # 5 s later: too soon
+    assert heart.beat(now=110.5)
+    assert heartbeat_age(tmp_path) < 5.0
+    assert not Heartbeat(tmp_path / "missing" / "folder").beat()  # no folder: no beat, no error
+
+
+def test_a_held_run_is_refused_with_its_heartbeat_age_and_a_hung_warning_when_old(tmp_path):
+    from benchmark.liveness import RunInUseError, in_use, lock_path
+
+    run_dir = tmp_path / "r"
+    run_dir.mkdir()
+    beat = run_dir / "heartbeat"
+    beat.touch()
+    now = time.time()
+    os.utime(beat, (now - 30, now - 30))
+    info = {"pid": os.getpid(), "host": socket.gethostname(), "started": "then"}
+    fresh = str(in_use("abc", lock_path(run_dir), info))
+    assert "last heartbeat 30 s ago" in fresh and "hung" not in fresh
+    os.utime(beat, (now - 20 * 60, now - 20 * 60))
+    stale = in_use("abc", lock_path(run_dir), info)
+    assert isinstance(stale, RunInUseError) and "no heartbeat for 20 min: it may be hung" in str(stale)
+    assert "\n" not in str(stale)
+
+
+def test_a_run_beats_while_it_trains(tiny_run):
+    run_dir = tiny_run["runs_dir"] / tiny_run["run_id"]
+    beat = run_dir / "heartbeat"
+    assert beat.exists()
+    assert beat.stat().st_mtime >= (run_dir / "config.yaml").stat().st_mtime  # touched after the run started

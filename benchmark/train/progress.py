@@ -16,6 +16,8 @@ import time
 
 import pytorch_lightning as pl
 
+from benchmark.liveness import Heartbeat
+
 PERCENT_STEP = 5  # a line every this many percent of max_steps
 
 
@@ -77,3 +79,17 @@ def progress_callbacks(progress: bool, stream=None) -> tuple[bool, list]:
     if hasattr(out, "isatty") and out.isatty():
         return True, []
     return False, [LogLines(stream=stream)]
+
+
+class HeartbeatCallback(pl.Callback):
+    """Beats the run's heartbeat (``benchmark.liveness.Heartbeat``) from the loop: at the start of fitting and
+    testing and after every training, validation and test batch (the beat itself is throttled)."""
+
+    def __init__(self, run_dir):
+        self.heart = Heartbeat(run_dir)
+
+    def _beat(self, *args, **kwargs) -> None:
+        self.heart.beat()
+
+    on_fit_start = on_test_start = _beat
+    on_train_batch_end = on_validation_batch_end = on_test_batch_end = on_predict_batch_end = _beat

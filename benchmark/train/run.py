@@ -50,6 +50,7 @@ from benchmark.train import ddp
 from benchmark.train.config import RunConfig, config_yaml, flat_params
 from benchmark.train.force_warmup import cached_warm_up, default_cache_dir, effective_steps
 from benchmark.train.prepare import PreparedRun, prepare_run
+from benchmark.train.progress import HeartbeatCallback
 from benchmark.train.protocol import protocol_tags
 from benchmark.train.recipe import (build_trainer, gather_predictions, make_recipe, needs_depth, read_weights_only,
                                     set_determinism)
@@ -219,7 +220,8 @@ def run_experiment(config: RunConfig, *, tracking_uri: str | None = None, runs_d
         else:
             stop = stop_on_signal(run_dir / "checkpoints" / "last.ckpt")  # a signal: save last.ckpt, stop, KILLED
             result = train_and_test(config, tracker, run_id, run_dir, prepared.data, prepared.manifest, resume_ckpt,
-                                    progress, [MlflowCallback(tracker), stop, *callbacks], trainer_overrides or {},
+                                    progress, [MlflowCallback(tracker), stop, HeartbeatCallback(run_dir), *callbacks],
+                                    trainer_overrides or {},
                                     t0, depth_run=prepared.depth_run, prepared=prepared)
         status = "FINISHED"
         return result
@@ -338,7 +340,8 @@ def train_and_test(config, tracker, run_id, run_dir, data, manifest, resume_ckpt
     weights = dm.class_weights(config.class_weight_power)
     recipe = make_recipe(config, weights, pretrained="none" if resume_ckpt is not None else None)
     if config.force_warmup_steps and resume_ckpt is None:  # a resumed run's weights come from its checkpoint
-        _warm_up_force_tower(recipe.model, config, dm.splits["train"].src_hw, tracker)
+        _warm_up_force_tower(recipe.model, config, dm.splits["train"].src_hw, tracker,
+                             heart=liveness.Heartbeat(run_dir, every_s=0.0))
     worker = {"run_id": run_id, "run_dir": str(run_dir), "data": str(data), "tracking_uri": tracker.uri,  # devices > 1
               "resume": str(resume_ckpt) if resume_ckpt else None, "trainer_overrides": trainer_overrides}
     trainer = build_trainer(config, run_dir, callbacks=callbacks, progress=progress, ddp_worker=worker,
@@ -365,7 +368,8 @@ def train_and_test(config, tracker, run_id, run_dir, data, manifest, resume_ckpt
                    [(best, "checkpoints")])
 
 
-def _warm_up_force_tower(model, config: RunConfig, src_hw, tracker, cache_dir: Path | None = None) -> None:
+def _warm_up_force_tower(model, config: RunConfig, src_hw, tracker, cache_dir: Path | None = None,
+                         heart: liveness.Heartbeat | None = None) -> None:
     """``force_warmup_steps`` > 0: the force tower learns to read synthetic force images first
     (:mod:`benchmark.train.force_warmup`; at most half of ``max_steps``), or its cached result from ``cache_dir``
     (default: the user cache, ``force_warmup.default_cache_dir``, shared by every runs folder); what it reached is
@@ -380,10 +384,12 @@ def _warm_up_force_tower(model, config: RunConfig, src_hw, tracker, cache_dir: P
                           f"it is initialised from {resolved()!r}: set force_warmup_steps=0 (pretrained towers) "
                           "or the force tower's init to none (model_kwargs.force_pretrained=none)")
     steps = effective_steps(config.force_warmup_steps, config.max_steps)
+    if heart is not None:
+        heart.beat()  # then at every report, every 10 % of the steps
     cache_dir = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     log(f"force tower: warming up {steps} steps on synthetic force images (or loading them from {cache_dir})")
     stats, key, cached = cached_warm_up(tower, cache_dir, np.unique(np.asarray(src_hw), axis=0), config.size,
-                                        config.force_sigma_min_px, steps, config.seed, report=log)
+                                        config.force_sigma_min_px, steps, config.seed, report=_beating(log, heart))
     stats = {**stats, "steps": steps}
     log(f"force tower warmed up: {steps} steps on synthetic force images "
         + (f"(cached {cache_dir / key}.pt, computed" if cached else "(computed")
@@ -391,6 +397,18 @@ def _warm_up_force_tower(model, config: RunConfig, src_hw, tracker, cache_dir: P
         f"{stats['force_warmup_azimuth_error_median_deg']:.1f} deg (p90 {stats['force_warmup_azimuth_error_p90_deg']:.1f})")
     tracker.log_metrics({f"warmup/{k}": v for k, v in stats.items()})
     tracker.set_tags({"forscene.force_warmup": f"{key} ({'cached' if cached else 'computed'})"})
+
+
+def _beating(report, heart: liveness.Heartbeat | None):
+    """``report`` that also beats ``heart`` (the warm-up reports every 10 % of its steps)."""
+    if heart is None:
+        return report
+
+    def both(text: str) -> None:
+        heart.beat()
+        report(text)
+
+    return both
 
 
 def _write_outputs(run_dir: Path, config, data: Path, test, preds, metrics, floors) -> list[tuple[Path, str]]:
