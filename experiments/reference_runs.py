@@ -23,6 +23,7 @@ from pathlib import Path
 NETWORKS = ("alexnet_depth", "resnet_depth", "alexnet", "resnet", "cropforce_depth", "cropforce",
             "regression_alexnet", "regression_resnet")
 NEIGHBOURS = ("nearest_neighbour_alexnet", "nearest_neighbour_resnet")  # read the same seed's alexnet / resnet
+NEIGHBOUR_SOURCE = {"nearest_neighbour_alexnet": "alexnet", "nearest_neighbour_resnet": "resnet"}
 PROBES = [("alexnet_depth", 0, ("force_warmup_steps=0",)), ("resnet_depth", 0, ("force_warmup_steps=0",))]
 
 
@@ -73,6 +74,11 @@ def main() -> int:
             continue
         if Path(args.runs_dir, "mlflow.db").exists() and finished(uri, model, seed, sets):
             print(f"[reference_runs] {model} seed {seed} {' '.join(sets)}: finished already", flush=True)
+            continue
+        source = NEIGHBOUR_SOURCE.get(model)
+        if source and not (Path(args.runs_dir, "mlflow.db").exists() and finished(uri, source, seed, ())):
+            # the rule would fall back to another seed's features (baselines.nearest_neighbour): not this row
+            print(f"[reference_runs] {model} seed {seed}: skipped, no finished {source} seed {seed} to read", flush=True)
             continue
         cmd = ["forscene-bench", "run", "--model", model, "--seed", str(seed), "--data", args.data,
                "--runs-dir", args.runs_dir, "--quiet", *[x for s in sets for x in ("--set", s)]]
