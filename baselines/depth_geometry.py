@@ -74,7 +74,7 @@ FEATURES = (
     *(f"support_{k}" for k in range(N_BINS)),
     *(f"drop_{k}" for k in range(N_BINS)),
 )
-CELLS = tuple(f for f in FEATURES if f.startswith(("obst_", "support_", "drop_")))  # used with cells=True only
+CELLS = tuple(f for f in FEATURES if f.rsplit("_", 1)[-1].isdigit())  # the per-cell numbers: with cells=True only
 
 
 # ---------------------------------------------------------------------------------------------- geometry
