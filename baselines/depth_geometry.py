@@ -31,7 +31,9 @@ the force (``azimuth_sin``, ``azimuth_cos``, ``azimuth_residual_deg``, ``impulse
 ``impact_height_frac``, ``extent_ahead``, ``extent_behind``, ``extent_across``, ``lever_across``,
 ``lever_across_frac``, ``n_object_points``); the distances (``obstacle_m``, ``obstacle_cone_m``, ``drop_m``, each
 also less ``extent_ahead`` as ``*_gap``); with ``cells=True`` also the cells themselves (``obst_{lane}_{k}``,
-``support_{k}``, ``drop_{k}``: on the validation split they bought nothing over the distances, so they are off).
+``support_{k}``, ``drop_{k}``). On the validation split neither the cells nor the two distances to the first
+edge (``drop_m``, ``drop_gap``) bought anything, so both are off: the registered model reads 25 numbers
+(``model_kwargs.cells=true`` / ``drops=true`` put them back).
 
 Learning is ``scene_features``': the labels rotated into the force's 45-degree azimuth class, the 64 most frequent
 training sequences as classes, scikit-learn's ``HistGradientBoostingClassifier`` (its settings, all keyword
@@ -75,6 +77,7 @@ FEATURES = (
     *(f"drop_{k}" for k in range(N_BINS)),
 )
 CELLS = tuple(f for f in FEATURES if f.rsplit("_", 1)[-1].isdigit())  # the per-cell numbers: with cells=True only
+DROPS = ("drop_m", "drop_gap")  # the distances to the first edge: with drops=True only
 
 
 # ---------------------------------------------------------------------------------------------- geometry
@@ -241,11 +244,12 @@ class DepthGeometry(SceneFeatures):
     def __init__(self, seed: int = 0, data_dir: str | None = None, classes: int = 64, min_count: int = 3,
                  decode: str = "joint", frame: str = "push", max_iter: int = 30, learning_rate: float = 0.1,
                  max_leaf_nodes: int = 31, l2_regularization: float = 1.0, early_stopping: bool = False,
-                 cells: bool = False):
+                 cells: bool = False, drops: bool = False):
         if data_dir is None:
             raise ValueError("depth_geometry needs the dataset folder (data_dir)")
-        self.cells = bool(cells)
-        self.columns = [i for i, name in enumerate(FEATURES) if self.cells or name not in CELLS]
+        self.cells, self.drops = bool(cells), bool(drops)
+        self.columns = [i for i, name in enumerate(FEATURES)
+                        if (self.cells or name not in CELLS) and (self.drops or name not in DROPS)]
         super().__init__(seed=seed, data_dir=data_dir, classes=classes, min_count=min_count, decode=decode,
                          frame=frame, mirror=False, max_iter=max_iter, learning_rate=learning_rate,
                          max_leaf_nodes=max_leaf_nodes, l2_regularization=l2_regularization,

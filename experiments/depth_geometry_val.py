@@ -18,16 +18,17 @@ from pathlib import Path
 
 import numpy as np
 
-from baselines.depth_geometry import CELLS, FEATURES, DepthGeometry, features_of
+from baselines.depth_geometry import CELLS, DROPS, FEATURES, DepthGeometry, features_of
 from baselines.rules import ForceLookup
 from benchmark.data.format import LABEL_COLUMNS, load_manifest, load_pushes
 from benchmark.eval.significance import paired_bootstrap
 from benchmark.labels.directions import terminate
 
 FORCE = ("azimuth_sin", "azimuth_cos", "azimuth_residual_deg", "impulse")
-DERIVED = tuple(f for f in FEATURES if f not in CELLS)
-VARIANTS = {  # (model_kwargs, features kept: None = all); "default" is the registered setting (cells=False)
+DERIVED = tuple(f for f in FEATURES if f not in CELLS and f not in DROPS)
+VARIANTS = {  # (model_kwargs, features kept: None = all); "default" is the registered setting (no cells, no drops)
     "default": ({}, DERIVED),
+    "drops": ({}, tuple(f for f in FEATURES if f not in CELLS)),
     "cells": ({}, None),
     "force_and_view": ({}, FORCE + ("impact_depth", "box_w_m", "box_h_m", "box_aspect", "impact_box_u",
                                     "impact_box_v")),
