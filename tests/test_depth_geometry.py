@@ -10,6 +10,7 @@ from baselines.depth_geometry import (
     AHEAD_M,
     BIN_M,
     CELLS,
+    DROPS,
     FEATURES,
     DepthGeometry,
     DepthScene,
@@ -105,10 +106,10 @@ def test_the_rule_fits_predicts_deterministically_and_is_a_method(tiny_dataset):
     again = DepthGeometry(seed=1, data_dir=str(tiny_dataset)).fit(train)
     np.testing.assert_array_equal(again.predict(test), pred)
     used = first.state()["features"]
-    assert used == [f for f in FEATURES if f not in CELLS]  # the cells are off by default
+    assert used == [f for f in FEATURES if f not in CELLS and f not in DROPS]  # cells and drops are off by default
     assert {"obstacle_m", "obstacle_cone_m", "obstacle_gap"} <= set(used) and len(used) == 25  # docs/models.md
     assert not any(f.startswith(("obst_centre_", "support_", "drop_")) for f in used)  # no cells, no drops
     with_drops = DepthGeometry(seed=1, data_dir=str(tiny_dataset), drops=True).state()["features"]
     assert set(with_drops) - set(used) == {"drop_m", "drop_gap"}
-    assert first.features(test).shape == (len(test), len(FEATURES) - len(CELLS))
+    assert first.features(test).shape == (len(test), len(FEATURES) - len(CELLS) - len(DROPS))
     assert _model_kind("depth_geometry") == "baseline"  # a method: ranked, never a floor or a ceiling
