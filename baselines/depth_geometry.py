@@ -76,6 +76,7 @@ FEATURES = (
     *(f"support_{k}" for k in range(N_BINS)),
     *(f"drop_{k}" for k in range(N_BINS)),
 )
+FEATURE_INDEX = {name: i for i, name in enumerate(FEATURES)}  # a feature's column in a row
 CELLS = tuple(f for f in FEATURES if f.rsplit("_", 1)[-1].isdigit())  # the per-cell numbers: with cells=True only
 DROPS = ("drop_m", "drop_gap")  # the distances to the first edge: with drops=True only
 
@@ -104,6 +105,7 @@ class DepthScene:
     def __init__(self, depth_mm: np.ndarray, K, R, position):
         self.depth_mm = depth_mm
         self.K = np.asarray(K, np.float64)
+        self.K_inv = np.linalg.inv(self.K)
         self.R = np.asarray(R, np.float64)
         self.position = np.asarray(position, np.float64)
         self.points, self.z = back_project(depth_mm, self.K, self.R, self.position)
@@ -120,14 +122,14 @@ class DepthScene:
         if valid.size == 0:
             return None
         z = float(np.median(valid)) / 1000.0
-        cam = np.linalg.inv(self.K) @ np.array([u + 0.5, v + 0.5, 1.0]) * z
+        cam = self.K_inv @ np.array([u + 0.5, v + 0.5, 1.0]) * z
         return cam @ self.R + self.position, z
 
 
 def push_features(scene: DepthScene, box, impact_uv, azimuth_deg: float, impulse: float) -> np.ndarray:
     """The ``FEATURES`` row (float64, NaN where unknown) of one push seen in ``scene``."""
     out = np.full(len(FEATURES), np.nan)
-    f = dict(zip(FEATURES, range(len(FEATURES))))
+    f = FEATURE_INDEX
     a = np.deg2rad(azimuth_deg)
     k = azimuth_class(np.array([azimuth_deg]))[0]
     out[f["azimuth_sin"]], out[f["azimuth_cos"]] = np.sin(a), np.cos(a)
