@@ -1,6 +1,7 @@
 """The runs behind the reference table, in the order they are made: skips a run the store already has finished.
 
-    python experiments/reference_runs.py --data data/forscene-procedural --runs-dir runs-reference [--only NAME ...]
+    python experiments/reference_runs.py --data data/forscene-procedural --runs-dir runs-reference [--only NAME ...] \
+        [--seeds 0,1,2]
     forscene-bench leaderboard --tracking-uri sqlite:///runs-reference/mlflow.db --data data/forscene-procedural \
         --export-records leaderboards/results      # then commit the records
 
@@ -64,13 +65,16 @@ def main() -> int:
     ap.add_argument("--data", required=True)
     ap.add_argument("--runs-dir", default="runs-reference")
     ap.add_argument("--only", nargs="*", help="models to run (default: all of the plan)")
+    ap.add_argument("--seeds", type=lambda v: {int(x) for x in v.split(",")}, default=None,
+                    help="comma-separated seeds to run (default: all of the plan's); e.g. 2 to add one seed to a fresh "
+                         "store whose other seeds are committed records already")
     ap.add_argument("--after", type=int, default=None, help="first wait for this process id to exit")
     args = ap.parse_args()
     while args.after and Path(f"/proc/{args.after}").exists():
         time.sleep(10)
     uri = f"sqlite:///{Path(args.runs_dir).resolve()}/mlflow.db"
     for model, seed, sets in plan():
-        if args.only and model not in args.only:
+        if args.only and model not in args.only or args.seeds is not None and seed not in args.seeds:
             continue
         if Path(args.runs_dir, "mlflow.db").exists() and finished(uri, model, seed, sets):
             print(f"[reference_runs] {model} seed {seed} {' '.join(sets)}: finished already", flush=True)

@@ -178,11 +178,25 @@ def _names(labels) -> str:
     return ", ".join(describe(labels))
 
 
+def _caption(name: str, labels, width: int = 40) -> str:
+    """``name: a, b, ...`` wrapped to ``width`` characters (a six-step sequence runs past its panel otherwise),
+    continuation lines indented under the first name (the caption is left-aligned)."""
+    import textwrap
+
+    return textwrap.fill(f"{name}: {_names(labels)}", width=width, subsequent_indent="      ",
+                         break_on_hyphens=False)
+
+
 def sample_grid(samples: list[Sample], out, columns: int = 3) -> Path:
     """Figure 6: per sample the image with box and force arrow beside its predicted / true motion."""
+    return _save(_plt(), sample_figure(samples, columns), Path(out))
+
+
+def sample_figure(samples: list[Sample], columns: int = 3):
+    """The matplotlib figure of :func:`sample_grid` (laid out, not saved)."""
     plt = _plt()
     rows = max(1, math.ceil(len(samples) / columns))
-    fig, axes = plt.subplots(rows, 2 * columns, figsize=(5.2 * columns, 2.9 * rows), dpi=100,
+    fig, axes = plt.subplots(rows, 2 * columns, figsize=(5.2 * columns, 3.4 * rows), dpi=100,
                              gridspec_kw={"width_ratios": [1.4, 1.0] * columns}, squeeze=False)
     for ax in axes.ravel():
         ax.axis("off")
@@ -193,13 +207,13 @@ def sample_grid(samples: list[Sample], out, columns: int = 3) -> Path:
         motion_ax.axis("on")
         _draw_motion(motion_ax, s.predicted, s.truth)
         ok = s.truth is not None and np.array_equal(np.asarray(s.predicted), np.asarray(s.truth))
-        text = f"pred: {_names(s.predicted)}"
+        text = _caption("pred", s.predicted)
         if s.truth is not None:
-            text += f"\ntrue: {_names(s.truth)}"
+            text += "\n" + _caption("true", s.truth)
         image_ax.set_title(s.title, fontsize=7)
-        motion_ax.set_title(text, fontsize=6, color="darkgreen" if ok else ("darkred" if s.truth is not None else "black"))
-    fig.tight_layout()
-    return _save(plt, fig, Path(out))
+        motion_ax.set_title(text, fontsize=6, loc="left", color="darkgreen" if ok else ("darkred" if s.truth is not None else "black"))
+    fig.tight_layout(h_pad=2.0)  # room between rows for a six-step caption (tests/test_figures.py)
+    return fig
 
 
 def _save(plt, fig, out: Path) -> Path:
@@ -238,4 +252,4 @@ def pick_samples(truth: np.ndarray, predicted: np.ndarray, n: int, rng: np.rando
 
 
 __all__ = ["BOX_COLOUR", "CLASS_NAMES", "PRED_COLOUR", "TRUE_COLOUR", "Sample", "draw_prediction", "force_colour",
-           "motion_path", "pick_samples", "relaxed_curves", "sample_grid"]
+           "motion_path", "pick_samples", "relaxed_curves", "sample_figure", "sample_grid"]
