@@ -85,18 +85,20 @@ DROPS = ("drop_m", "drop_gap")  # the distances to the first edge: with drops=Tr
 
 
 def back_project(depth_mm: np.ndarray, K: np.ndarray, R: np.ndarray, position: np.ndarray,
-                 stride: int = STRIDE) -> tuple[np.ndarray, np.ndarray]:
-    """The valid pixels of every ``stride``-th row and column of ``depth_mm`` (H, W) as world points (N, 3), and
-    their camera depths (N,) m. Pixel (row i, column j) is the ray through (j + 0.5, i + 0.5); ``R`` maps world to
-    camera (OpenCV axes), so a camera point ``p`` is the world point ``R^T p + position``."""
+                 stride: int = STRIDE) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The valid pixels of every ``stride``-th row and column of ``depth_mm`` (H, W) as world points (N, 3), their
+    camera depths (N,) m and their (column, row) pixels (N, 2). Pixel (row i, column j) is the ray through
+    (j + 0.5, i + 0.5); ``R`` maps world to camera (OpenCV axes), so a camera point ``p`` is the world point
+    ``R^T p + position``."""
     h, w = depth_mm.shape
     rows, cols = np.mgrid[0:h:stride, 0:w:stride]
     z = depth_mm[rows, cols].astype(np.float64) / 1000.0
     ok = z > 0
-    z, u, v = z[ok], cols[ok] + 0.5, rows[ok] + 0.5
+    z, cols, rows = z[ok], cols[ok], rows[ok]
+    u, v = cols + 0.5, rows + 0.5
     Kinv = np.linalg.inv(np.asarray(K, np.float64))
     cam = np.stack([u, v, np.ones_like(u)], axis=1) @ Kinv.T * z[:, None]  # (N, 3) camera frame
-    return cam @ np.asarray(R, np.float64) + np.asarray(position, np.float64), z
+    return cam @ np.asarray(R, np.float64) + np.asarray(position, np.float64), z, np.stack([cols, rows], axis=1)
 
 
 class DepthScene:
@@ -108,10 +110,7 @@ class DepthScene:
         self.K_inv = np.linalg.inv(self.K)
         self.R = np.asarray(R, np.float64)
         self.position = np.asarray(position, np.float64)
-        self.points, self.z = back_project(depth_mm, self.K, self.R, self.position)
-        rows, cols = np.mgrid[0:depth_mm.shape[0]:STRIDE, 0:depth_mm.shape[1]:STRIDE]
-        ok = depth_mm[rows, cols] > 0
-        self.pix = np.stack([cols[ok], rows[ok]], axis=1)  # (N, 2) column, row of each point
+        self.points, self.z, self.pix = back_project(depth_mm, self.K, self.R, self.position)  # pix: column, row
         self.floor = float(np.percentile(self.points[:, 2], FLOOR_PERCENTILE)) if len(self.points) else 0.0
 
     def pixel_point(self, u: int, v: int) -> tuple[np.ndarray, float] | None:

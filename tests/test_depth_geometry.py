@@ -59,7 +59,7 @@ def push(depth, azimuth, impact_world) -> dict:
 
 def test_back_projection_puts_a_pixel_where_its_ray_meets_the_floor():
     depth = render(None)
-    points, _ = back_project(depth, CAMERA.K, CAMERA.R, CAMERA.position, stride=1)
+    points, _, pixels = back_project(depth, CAMERA.K, CAMERA.R, CAMERA.position, stride=1)
     assert len(points) == (depth > 0).sum()
     floor_points = points[points[:, 2] < 0.01]
     assert np.abs(floor_points[:, 2]).max() < 0.01  # mm rounding of the depth only
@@ -69,6 +69,7 @@ def test_back_projection_puts_a_pixel_where_its_ray_meets_the_floor():
     expected = CAMERA.position - ray * CAMERA.position[2] / ray[2]
     i = np.flatnonzero((np.arange(H * W) == row * W + col)[depth.ravel() > 0])[0]
     np.testing.assert_allclose(points[i], expected, atol=5e-3)
+    assert tuple(pixels[i]) == (col, row)  # each point comes with its own pixel, (column, row)
 
 
 def test_a_wall_ahead_is_found_at_its_distance_and_not_when_pushed_away():
