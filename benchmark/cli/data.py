@@ -6,6 +6,7 @@ Import-light: the stages they drive (pybullet, the builder, the renderer) are im
 from __future__ import annotations
 
 import json
+import sys
 
 from benchmark.cli import sunrgbd as cli_sunrgbd
 from benchmark.cli.args import add_quiet, parse_vector
@@ -27,6 +28,7 @@ def check_png_out(path, option: str) -> None:
 
 def cmd_data_build(args) -> int:
     from benchmark.data.build import DEFAULT_PRESET, PRESETS, BuildConfig, WriterSettings, build_dataset
+    from benchmark.data.reference import reference_note
 
     if args.scenes is not None and args.scenes < 1:
         raise UserError(f"--scenes: must be a positive integer, got {args.scenes}")
@@ -76,6 +78,9 @@ def cmd_data_build(args) -> int:
     print(f"dataset {args.out}: {c['scenes']} scenes, {c['pushes']} pushes "
           f"(by split {c['pushes_by_split']}), dataset ID {manifest['dataset_id'][:12]} (file checksum "
           f"{manifest['checksum'][:12]})")
+    note = reference_note(manifest)
+    if note:
+        print(note, file=sys.stderr)
     if "build_report" in manifest:
         print(json.dumps(manifest["build_report"], indent=1))
     return 0

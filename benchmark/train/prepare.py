@@ -69,13 +69,17 @@ def ensure_dataset(config: RunConfig, progress: bool = True) -> Path:
     path = DEFAULT_DATA
     if not (path / "manifest.json").exists():
         from benchmark.data.build import BuildConfig, build_dataset
+        from benchmark.data.reference import reference_note
         from benchmark.sources import ProceduralSource
 
         log(f"default dataset {path} not found: building it ({config.default_scenes} procedural scenes, 2 workers; "
             "about 20 minutes on 2 cores, once; `forscene-bench data build --preset tiny --out DIR` and `--data DIR` "
             "for a first try in a minute)")
-        build_dataset(ProceduralSource(scenes=config.default_scenes), path, BuildConfig(seed=0), workers=2,
-                      progress=progress)
+        manifest = build_dataset(ProceduralSource(scenes=config.default_scenes), path, BuildConfig(seed=0),
+                                 workers=2, progress=progress)
+        note = reference_note(manifest)
+        if note:
+            log(note)
     load_manifest(path)
     return path
 

@@ -1,0 +1,96 @@
+"""The standard preset's reference build: a build of the standard preset that comes out with another dataset ID
+says so in one line, and the committed results are keyed to the reference ID the code names. And the known
+defect behind such builds: the content depends on the CPU's BLAS kernel (docs/dataset.md, "The CPU")."""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from benchmark.data.build import PRESETS, BuildConfig, build_digest
+from benchmark.data.reference import REFERENCE_DATASET_ID, reference_note
+from benchmark.sources import ProceduralSource
+
+RESULTS = Path(__file__).resolve().parents[1] / "leaderboards" / "results"
+OTHER_ID = "f3cf5859ab7404e1f3e8e2da91e556fca4d518855f91ed10320a74c9b2dcbb04"  # what a Zen 3 CPU built
+
+
+def manifest(dataset_id: str, scenes: int = 960, seed: int = 0, source: str = "procedural") -> dict:
+    """A manifest's identity fields as a build of ``scenes`` procedural scenes writes them."""
+    return {"source": source, "dataset_id": dataset_id, "seed": seed, "source_params": {"scenes": scenes},
+            "build_digest": build_digest(ProceduralSource(scenes=scenes), BuildConfig(seed=seed))}
+
+
+def test_a_standard_build_of_another_id_says_so_naming_both_ids():
+    note = reference_note(manifest(OTHER_ID))
+    assert note is not None and "\n" not in note
+    assert "f3cf5859ab74" in note and "3bf7692f6666" in note and "docs/dataset.md" in note
+
+
+def test_no_note_for_the_reference_itself_nor_for_a_build_that_is_not_the_standard_preset():
+    assert reference_note(manifest(REFERENCE_DATASET_ID)) is None
+    assert reference_note(manifest(OTHER_ID, scenes=PRESETS["tiny"])) is None  # another preset: another dataset
+    assert reference_note(manifest(OTHER_ID, seed=1)) is None  # another build seed
+    assert reference_note(manifest(OTHER_ID, source="sunrgbd")) is None
+    edited = {**manifest(OTHER_ID), "build_digest": "0" * 16}  # other physics or force settings
+    assert reference_note(edited) is None
+
+
+def test_the_committed_results_are_keyed_to_the_reference_id():
+    folders = sorted(p.name for p in RESULTS.iterdir() if p.is_dir())
+    assert REFERENCE_DATASET_ID[:12] in folders, folders
+    records = sorted((RESULTS / REFERENCE_DATASET_ID[:12]).glob("*/*.json"))
+    assert records and {json.loads(r.read_text())["dataset_id"] for r in records} == {REFERENCE_DATASET_ID}
+
+
+BUILD = ("import sys; from benchmark.data.build import BuildConfig, OutcomeConfig, build_dataset; "
+         "from benchmark.sources import ProceduralSource; "
+         "m = build_dataset(ProceduralSource(scenes=3), sys.argv[1], BuildConfig(seed=0, "
+         "outcomes=OutcomeConfig(samples=2)), workers=1, progress=False); print(m['dataset_id'])")
+
+
+def _openblas() -> bool:
+    try:
+        from threadpoolctl import threadpool_info
+    except ImportError:
+        return False
+    import numpy  # noqa: F401  (loads its BLAS, so threadpoolctl sees it)
+
+    return any(i.get("internal_api") == "openblas" for i in threadpool_info())
+
+
+@pytest.mark.skipif(platform.machine() != "x86_64" or not _openblas(),
+                    reason="OPENBLAS_CORETYPE picks x86-64 OpenBLAS kernels")
+@pytest.mark.xfail(strict=True, reason="known: the impulse's angular velocity and the lengths the build records are "
+                   "numpy products, whose rounding is the BLAS kernel's (docs/dataset.md, 'The CPU'); when the build "
+                   "does them in a fixed order, this passes: drop the mark and re-key the reference")
+def test_the_content_does_not_depend_on_the_blas_kernel(tmp_path):
+    ids = {}
+    for core in ("Prescott", "Nehalem"):  # SSE3 and SSE4.2 kernels: every x86-64 CPU that runs the suite has both
+        env = {**os.environ, "OPENBLAS_CORETYPE": core}
+        proc = subprocess.run([sys.executable, "-c", BUILD, str(tmp_path / core)], capture_output=True, text=True,
+                              env=env, timeout=300)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        ids[core] = proc.stdout.split()[-1]
+    assert ids["Prescott"] == ids["Nehalem"], ids
+
+
+def test_data_build_prints_the_note_for_a_standard_build_of_another_id(monkeypatch, tmp_path, capsys):
+    """The wiring: ``data build`` (the standard preset by default) prints the note on stderr, one line, exit 0."""
+    import benchmark.data.build as build_module
+    from benchmark import cli
+
+    made = {**manifest(OTHER_ID), "checksum": "c" * 64,
+            "counts": {"scenes": 960, "pushes": 1, "pushes_by_split": {"test": 1}}}
+    monkeypatch.setattr(build_module, "build_dataset", lambda *a, **k: made)  # no 20-minute build in the suite
+    assert cli.main(["data", "build", "--out", str(tmp_path / "standard"), "--quiet"]) == 0
+    out, err = capsys.readouterr()
+    assert "dataset ID f3cf5859ab74" in out
+    notes = [line for line in err.splitlines() if line.startswith("note: this standard build")]
+    assert len(notes) == 1 and "3bf7692f6666" in notes[0]
