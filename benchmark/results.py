@@ -189,7 +189,8 @@ def rescore(records: list, data_dir, *, rerun_rules: bool = False, verify: bool 
     if not mine:
         known = sorted({r.dataset_id[:12] for r in records})
         return [f"{data_dir}: dataset ID {identity[:12]} has no committed record (records are of "
-                f"{', '.join(known) or 'no dataset'}): this build does not reproduce the reference dataset"], 0
+                f"{', '.join(known) or 'no dataset'}): this build does not reproduce the reference dataset (another "
+                "CPU's BLAS kernel can do that to the standard preset: docs/dataset.md, 'The CPU')"], 0
     table = load_pushes(data_dir)
     test = table[table["split"] == "test"].reset_index(drop=True)
     truth, categories = labels_of(test), test["category"].to_numpy()
