@@ -31,9 +31,9 @@ files), each written atomically, the .npz last. :meth:`HashedNeighbours.load` ra
 Registered (:class:`NearestNeighbour`, a rule-kind entry: fitted, not trained) as ``nearest_neighbour_alexnet``
 and ``nearest_neighbour_resnet``. The features come from a trained CNN-RNN of the same tower (``alexnet`` /
 ``resnet``): ``--set features_from=RUN_ID|CHECKPOINT``, or by default the latest FINISHED run of that model on
-the same dataset (checksum) and ``held_out`` in the tracking store, one of the same seed if there is one
-(:meth:`NearestNeighbour.prepare`, before the MLflow run exists; it says which run it picked, or how to train
-one). Fitting embeds every training push with that network's ``forward_features`` on the inputs its run
+the same dataset (checksum), ``held_out`` and seed in the tracking store (:meth:`NearestNeighbour.prepare`,
+before the MLflow run exists; it says which run it picked, or how to train one; a store with networks of other
+seeds only is refused, naming them: a row of seed S reads the network of seed S). Fitting embeds every training push with that network's ``forward_features`` on the inputs its run
 trained on (its input size and force blob, and for a network that reads depth the depth source its run read:
 with ``depth=predicted`` the predicted depth of its ``depth_model``, whose checkpoint :meth:`prepare` records as
 ``features_depth_from``; no mirroring, eval mode, no gradient), then medians, codes and the indexes; the test split is predicted by multi-index hashing (the run's headline metrics), and by exact
@@ -390,7 +390,7 @@ class NearestNeighbour:
     predicted depth, as the network was trained (a sensor-depth network reads the dataset's depth); ``nhash``,
     ``b``, ``nflip``: the multi-hash index (defaults: tables of ``DEFAULT_BITS_PER_TABLE`` bits covering the
     code, ``DEFAULT_NFLIP`` flips); ``keep_features``: also build the cosine index; ``batch_size``: pushes per
-    embedding batch. ``seed`` only steers the default choice of feature run (the same seed first).
+    embedding batch. ``seed`` only steers the default choice of feature run (a run of the same seed).
     """
 
     needs_data_dir = True
@@ -505,7 +505,14 @@ class NearestNeighbour:
                 f"one: train one first: forscene-bench run --model {cls.feature_model}{data}{held} "
                 "(or pass --set features_from=RUN_ID|CHECKPOINT)")
         same_seed = [r for r in runs if r.data.tags.get("seed") == str(config.seed)]
-        return (same_seed or runs)[0]
+        if not same_seed:  # another seed's network would pair this row's seed with another initialisation
+            seeds = ", ".join(sorted({str(r.data.tags.get("seed")) for r in runs}))
+            raise CheckpointError(
+                f"{cls.name} seed {config.seed} reads a {cls.feature_model!r} of the same seed, and {tracker.uri} has "
+                f"finished ones of seed {seeds} only on this dataset: train one (forscene-bench run --model "
+                f"{cls.feature_model} --seed {config.seed}), run this at --seed {seeds.split(', ')[0]}, or name one "
+                f"with --set features_from=RUN_ID|CHECKPOINT (e.g. {runs[0].info.run_id})")
+        return same_seed[0]
 
     @staticmethod
     def _run_of_checkpoint(tracker, checkpoint: Path):

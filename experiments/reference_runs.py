@@ -81,7 +81,7 @@ def main() -> int:
             continue
         source = NEIGHBOUR_SOURCE.get(model)
         if source and not (Path(args.runs_dir, "mlflow.db").exists() and finished(uri, source, seed, ())):
-            # the rule would fall back to another seed's features (baselines.nearest_neighbour): not this row
+            # the rule refuses a store without a same-seed network (baselines.nearest_neighbour): say so, go on
             print(f"[reference_runs] {model} seed {seed}: skipped, no finished {source} seed {seed} to read", flush=True)
             continue
         cmd = ["forscene-bench", "run", "--model", model, "--seed", str(seed), "--data", args.data,

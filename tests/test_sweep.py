@@ -301,8 +301,8 @@ def test_a_finished_nearest_neighbour_run_is_skipped_unless_its_features_differ(
 
     def sweep(*features_from):
         sets = ["model_kwargs.nhash=1", "model_kwargs.b=8", *(f"model_kwargs.features_from={f}" for f in features_from)]
-        configs = [resolve_config("nearest_neighbour_resnet", "quick", {"seed": 0, "data": str(tiny_dataset)}, sets)]
-        spec = {"models": ["nearest_neighbour_resnet"], "seeds": [0], "profile": "quick", "sets": sets}
+        configs = [resolve_config("nearest_neighbour_resnet", "quick", {"seed": 1, "data": str(tiny_dataset)}, sets)]
+        spec = {"models": ["nearest_neighbour_resnet"], "seeds": [1], "profile": "quick", "sets": sets}
         (outcome,) = run_sweep("grid", configs, spec, tracking_uri=uri, runs_dir=runs).outcomes
         return outcome.status, outcome.run_id
 

@@ -129,14 +129,14 @@ def brute_force(train_f: np.ndarray, test_f: np.ndarray) -> tuple[np.ndarray, np
 
 @pytest.fixture(scope="module")
 def nn_run(store, tiny_dataset, resnet_run) -> dict:
-    """nearest_neighbour_resnet without features_from: it finds the store's only finished resnet run."""
+    """nearest_neighbour_resnet seed 1 without features_from: it finds the store's only finished resnet run (seed 1)."""
     import contextlib
     import io
 
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         rc = cli.main(["run", "--model", "nearest_neighbour_resnet", "--data", str(tiny_dataset), "--tracking-uri",
-                       store["uri"], "--runs-dir", str(store["runs"]), "--no-progress", *INDEX_SETS])
+                       store["uri"], "--runs-dir", str(store["runs"]), "--seed", "1", "--no-progress", *INDEX_SETS])
     return {"rc": rc, "out": out.getvalue(), "err": err.getvalue(),
             "run_id": run_id_of(out.getvalue()) if rc == 0 else None}
 
@@ -214,7 +214,7 @@ def fake_run(uri: str, tags: dict, status: str = "FINISHED") -> str:
 
 
 @pytest.mark.parametrize("case", ["no such run", "another tower", "regression checkpoint", "another dataset",
-                                  "unfinished", "nothing trained"])
+                                  "unfinished", "nothing trained", "another seed only"])
 def test_refusals_name_the_problem_and_leave_nothing(case, capsys, store, tmp_path, tiny_dataset, resnet_run,
                                                      regression_run):
     from benchmark.data.format import load_manifest
@@ -236,6 +236,9 @@ def test_refusals_name_the_problem_and_leave_nothing(case, capsys, store, tmp_pa
                          "FINISHED" if case == "another dataset" else "KILLED")
         match = "trained on another dataset (checksum ffffffffffff" if case == "another dataset" else \
             "the run is KILLED, not FINISHED"
+    elif case == "another seed only":  # seed 0 (the default) and the store's resnet is of seed 1
+        match = ("nearest_neighbour_resnet seed 0 reads a 'resnet' of the same seed, and "
+                 f"{uri} has finished ones of seed 1 only")
     else:
         uri, runs = "sqlite:///" + str(tmp_path / "empty.db"), tmp_path / "runs"
         match = "train one first: forscene-bench run --model resnet --data"
