@@ -33,8 +33,8 @@ and ``nearest_neighbour_resnet``. The features come from a trained CNN-RNN of th
 ``resnet``): ``--set features_from=RUN_ID|CHECKPOINT``, or by default the latest FINISHED run of that model on
 the same dataset (checksum), ``held_out`` and seed in the tracking store (:meth:`NearestNeighbour.prepare`,
 before the MLflow run exists; it says which run it picked, or how to train one; a store with networks of other
-seeds only is refused, naming them: a row of seed S reads the network of seed S). Fitting embeds every training push with that network's ``forward_features`` on the inputs its run
-trained on (its input size and force blob, and for a network that reads depth the depth source its run read:
+seeds only is refused, naming them: a row of seed S reads the network of seed S). Fitting embeds every training
+push with that network's ``forward_features`` on the inputs its run trained on (its input size and force blob, and for a network that reads depth the depth source its run read:
 with ``depth=predicted`` the predicted depth of its ``depth_model``, whose checkpoint :meth:`prepare` records as
 ``features_depth_from``; no mirroring, eval mode, no gradient), then medians, codes and the indexes; the test split is predicted by multi-index hashing (the run's headline metrics), and by exact
 Hamming search and cosine similarity too (logged as ``test_flat/*`` and ``test_cosine/*``). The fitted index

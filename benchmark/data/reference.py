@@ -34,6 +34,6 @@ def reference_note(manifest: dict) -> str | None:
     if got == REFERENCE_DATASET_ID or not is_standard_build(manifest):
         return None
     return (f"note: this standard build's dataset ID is {got[:12]}, not the reference {REFERENCE_DATASET_ID[:12]} "
-            "the committed results are keyed to: the same scenes and pushes, but this CPU's BLAS rounds some "
+            "the committed results are keyed to: the same scenes and push points, but this CPU's BLAS rounds some "
             "products differently and a few chaotic pushes end elsewhere (docs/dataset.md, 'The CPU'); runs on it "
             "form their own table, beside the committed rows, not in them")
