@@ -454,11 +454,30 @@ def build_dataset(source: SceneSource, out: str | os.PathLike, config: BuildConf
 
         ctx = mp.get_context("spawn")  # pybullet clients and fork do not mix
         with ctx.Pool(workers, initializer=_init_worker, initargs=(source, config, out, digest)) as pool:
-            for meta in pool.imap_unordered(_run_one, todo, chunksize=1):
+            started = {w.pid for w in pool._pool}  # noqa: SLF001 - the workers; the pool never recycles one
+            results = pool.imap_unordered(_run_one, todo, chunksize=1)
+            for _ in todo:
+                meta = _next_shard(results, pool, started, out)
                 done[meta["scene_id"]] = meta
                 bar.update()
     bar.close()
     return gather(source, out, config, digest, [done[sid] for sid in ids])
+
+
+def _next_shard(results, pool, started: set[int], out: Path) -> dict:
+    """The next shard's metadata from the pool's ``imap_unordered``; a DatasetError as soon as a worker has died
+    (killed for memory, say): ``multiprocessing.Pool`` replaces a dead worker and loses its scene, so waiting on
+    would wait forever. The shards written so far stay, and the same command resumes from them."""
+    import multiprocessing as mp
+
+    while True:
+        try:
+            return results.next(timeout=1.0)
+        except mp.TimeoutError:
+            if {w.pid for w in pool._pool} != started:  # noqa: SLF001 - a replaced worker is a dead one
+                raise DatasetError(f"{out}: a build worker died before finishing its scene (killed by the system: out "
+                                   "of memory?); the scenes built so far are kept: run the same command again to "
+                                   "resume, or with --workers 1") from None
 
 
 def gather(source: SceneSource, out: Path, config: BuildConfig, digest: str, metas: list[dict]) -> dict:
