@@ -506,11 +506,11 @@ class NearestNeighbour:
                 "(or pass --set features_from=RUN_ID|CHECKPOINT)")
         same_seed = [r for r in runs if r.data.tags.get("seed") == str(config.seed)]
         if not same_seed:  # another seed's network would pair this row's seed with another initialisation
-            seeds = ", ".join(sorted({str(r.data.tags.get("seed")) for r in runs}))
+            seeds = sorted({str(r.data.tags.get("seed")) for r in runs})
             raise CheckpointError(
                 f"{cls.name} seed {config.seed} reads a {cls.feature_model!r} of the same seed, and {tracker.uri} has "
-                f"finished ones of seed {seeds} only on this dataset: train one (forscene-bench run --model "
-                f"{cls.feature_model} --seed {config.seed}), run this at --seed {seeds.split(', ')[0]}, or name one "
+                f"finished ones of seed {', '.join(seeds)} only on this dataset: train one (forscene-bench run --model "
+                f"{cls.feature_model} --seed {config.seed}), run this at --seed {seeds[0]}, or name one "
                 f"with --set features_from=RUN_ID|CHECKPOINT (e.g. {runs[0].info.run_id})")
         return same_seed[0]
 

@@ -15,6 +15,7 @@ Drawing conventions (schematic, no camera model is used):
 from __future__ import annotations
 
 import math
+import textwrap
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -181,8 +182,6 @@ def _names(labels) -> str:
 def _caption(name: str, labels, width: int = 40) -> str:
     """``name: a, b, ...`` wrapped to ``width`` characters (a six-step sequence runs past its panel otherwise),
     continuation lines indented under the first name (the caption is left-aligned)."""
-    import textwrap
-
     return textwrap.fill(f"{name}: {_names(labels)}", width=width, subsequent_indent="      ",
                          break_on_hyphens=False)
 
