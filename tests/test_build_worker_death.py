@@ -12,6 +12,8 @@ from pathlib import Path
 
 import pytest
 
+from benchmark.liveness import process_table
+
 CLI = "import sys; from benchmark.cli import main; sys.exit(main())"
 
 pytestmark = pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="finds the workers in /proc (Linux)")
@@ -20,16 +22,15 @@ pytestmark = pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="fi
 def workers_of(pid: int) -> list[int]:
     """The multiprocessing workers (not the resource tracker) whose parent is ``pid``."""
     out = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
+    for child, (ppid, _) in process_table().items():
+        if ppid != pid:
             continue
         try:
-            ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
-            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-        except (OSError, IndexError, ValueError):
+            cmdline = Path(f"/proc/{child}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:  # ended while we looked
             continue
-        if ppid == pid and "multiprocessing" in cmdline and "resource_tracker" not in cmdline:
-            out.append(int(entry.name))
+        if "multiprocessing" in cmdline and "resource_tracker" not in cmdline:
+            out.append(child)
     return out
 
 
