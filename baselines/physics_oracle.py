@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmark import arith
 from benchmark.data.format import check_simulator
 from benchmark.eval.metrics import evaluate
 from benchmark.labels.directions import SEQUENCE_LENGTH, label_sequence
@@ -47,7 +48,14 @@ def perturb_scene(scene, rng: np.random.Generator, noise: float, yaw_deg: float,
 
 def simulate_scene_pushes(job: tuple) -> tuple[list[int], np.ndarray]:
     """One scene: (row indices, (n, 6) labels) of its pushes re-simulated under one noise draw."""
-    (scene_json, rows, object_ids, points, impulses, physics, labels_cfg, seed, scene_key, noise) = job
+    (scene_json, rows, object_ids, points, impulses, physics, labels_cfg, seed, scene_key, noise, mode) = job
+    with arith.arithmetic(mode):  # the dataset's arithmetic (benchmark.arith)
+        return _simulate_scene_pushes(scene_json, rows, object_ids, points, impulses, physics, labels_cfg, seed,
+                                      scene_key, noise)
+
+
+def _simulate_scene_pushes(scene_json, rows, object_ids, points, impulses, physics, labels_cfg, seed, scene_key,
+                           noise) -> tuple[list[int], np.ndarray]:
 
     scene = load_scene(scene_json)
     noise_m, yaw_deg, size = noise
@@ -84,6 +92,8 @@ class PhysicsOracle:
         self.noise_curve = tuple(float(n) for n in noise_curve)
         manifest = json.loads((self.data_dir / "manifest.json").read_text())
         self.physics, self.labels_cfg = manifest["build"]["physics"], manifest["build"]["labels"]
+        self.arithmetic = arith.check_mode(manifest["build"].get("arithmetic", arith.DEFAULT),
+                                           f"{self.data_dir / 'manifest.json'}: field 'build.arithmetic'")
         warning = check_simulator(manifest, self.data_dir)  # another pybullet may not reproduce the labels
         if warning:
             print(f"WARNING: {warning}", file=sys.stderr, flush=True)
@@ -99,7 +109,7 @@ class PhysicsOracle:
                          group["object_id"].to_numpy(np.int64),
                          group[["impact_x", "impact_y", "impact_z"]].to_numpy(np.float64),
                          group[["force_x", "force_y", "force_z"]].to_numpy(np.float64),
-                         self.physics, self.labels_cfg, self.seed, str(scene_id), noise))
+                         self.physics, self.labels_cfg, self.seed, str(scene_id), noise, self.arithmetic))
         out = np.empty((len(table), SEQUENCE_LENGTH), np.int64)
         if self.workers > 1 and len(jobs) > 1:
             with ProcessPoolExecutor(self.workers) as pool:

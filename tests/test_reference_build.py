@@ -52,7 +52,8 @@ def test_the_committed_results_are_keyed_to_the_reference_id():
 BUILD = ("import sys; from benchmark.data.build import BuildConfig, OutcomeConfig, build_dataset; "
          "from benchmark.sources import ProceduralSource; "
          "m = build_dataset(ProceduralSource(scenes=3), sys.argv[1], BuildConfig(seed=0, "
-         "outcomes=OutcomeConfig(samples=2)), workers=1, progress=False); print(m['dataset_id'])")
+         "outcomes=OutcomeConfig(samples=2), arithmetic=sys.argv[2]), workers=1, progress=False); "
+         "print(m['dataset_id'])")
 
 
 def _openblas() -> bool:
@@ -65,17 +66,22 @@ def _openblas() -> bool:
     return any(i.get("internal_api") == "openblas" for i in threadpool_info())
 
 
+KNOWN = pytest.mark.xfail(strict=True, reason="known: with numpy's arithmetic the impulse's angular velocity and the "
+                          "lengths the build records are BLAS products, whose rounding is the kernel's (docs/dataset.md, "
+                          "'The CPU'); the fixed arithmetic passes")
+
+
 @pytest.mark.skipif(platform.machine() != "x86_64" or not _openblas(),
                     reason="OPENBLAS_CORETYPE picks x86-64 OpenBLAS kernels")
-@pytest.mark.xfail(strict=True, reason="known: the impulse's angular velocity and the lengths the build records are "
-                   "numpy products, whose rounding is the BLAS kernel's (docs/dataset.md, 'The CPU'); when the build "
-                   "does them in a fixed order, this passes: drop the mark and re-key the reference")
-def test_the_content_does_not_depend_on_the_blas_kernel(tmp_path):
+@pytest.mark.parametrize("arithmetic", [pytest.param("numpy", marks=KNOWN), "fixed"])
+def test_the_content_does_not_depend_on_the_blas_kernel(tmp_path, arithmetic):
+    """Two 3-scene builds, one under OpenBLAS's SSE3 kernels, one under its SSE4.2 kernels with numpy's own SIMD
+    loops held to their x86-64-v2 baseline: the same dataset ID (pixels, trajectories, labels, outcomes)."""
     ids = {}
-    for core in ("Prescott", "Nehalem"):  # SSE3 and SSE4.2 kernels: every x86-64 CPU that runs the suite has both
-        env = {**os.environ, "OPENBLAS_CORETYPE": core}
-        proc = subprocess.run([sys.executable, "-c", BUILD, str(tmp_path / core)], capture_output=True, text=True,
-                              env=env, timeout=300)
+    for core, extra in (("Prescott", {}), ("Nehalem", {"NPY_DISABLE_CPU_FEATURES": "X86_V3"})):
+        env = {**os.environ, "OPENBLAS_CORETYPE": core, **extra}  # both run on every x86-64 CPU the suite runs on
+        proc = subprocess.run([sys.executable, "-c", BUILD, str(tmp_path / core), arithmetic], capture_output=True,
+                              text=True, env=env, timeout=300)
         assert proc.returncode == 0, proc.stderr[-2000:]
         ids[core] = proc.stdout.split()[-1]
     assert ids["Prescott"] == ids["Nehalem"], ids

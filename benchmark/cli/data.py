@@ -47,7 +47,8 @@ def cmd_data_build(args) -> int:
     if not 0 <= args.png_compression <= 9:
         raise UserError(f"--png-compression: must be 0-9, got {args.png_compression}")
     config = BuildConfig(seed=args.seed, writer=WriterSettings(parquet_compression=args.parquet_compression,
-                                                               png_compression=args.png_compression))
+                                                               png_compression=args.png_compression),
+                         arithmetic=args.arithmetic)
 
     if args.source == "procedural":
         from benchmark.sources import ProceduralSource
@@ -104,6 +105,7 @@ def cmd_data_show(args) -> int:
     return 0
 
 
+ARITHMETIC_MODES = ("numpy", "fixed")  # benchmark.arith.MODES, the default first (not imported: it loads numpy)
 HAND_OPTIONS = ("scene", "object", "point", "force", "level")  # simulate: a push given by hand
 STORED_OPTIONS = ("data", "push")  # simulate: a push of a dataset
 
@@ -152,6 +154,13 @@ def simulate_push(scene, object_id: int, point, impulse, config, samples: int = 
     """Push one object of ``scene`` with ``config``'s physics and quantiser: the trajectory's samples, the
     label, the events, the free-space label and, with ``samples``, the outcome distribution under
     ``config.outcomes.noise`` (draws seeded by ``config.seed``), as a JSON-ready dict."""
+    from benchmark import arith
+
+    with arith.arithmetic(config.arithmetic):  # the dataset's arithmetic, as its build simulated
+        return _simulate_push(scene, object_id, point, impulse, config, samples)
+
+
+def _simulate_push(scene, object_id: int, point, impulse, config, samples: int) -> dict:
     import numpy as np
 
     from benchmark.data.build import outcome_distribution
@@ -282,6 +291,10 @@ def add_parsers(sub) -> None:
                    help="how the tables are encoded (changes the checksum, never the dataset ID; default snappy)")
     b.add_argument("--png-compression", type=int, default=3, metavar="0-9",
                    help="zlib level of the PNGs (changes the checksum, never the dataset ID; default 3)")
+    b.add_argument("--arithmetic", choices=ARITHMETIC_MODES, default=ARITHMETIC_MODES[0],
+                   help="numpy: numpy's products, as the reference build was made (its content depends on the CPU's "
+                        "BLAS kernel; the default); fixed: a fixed order of IEEE operations, the same content on every "
+                        "CPU, another dataset ID (docs/dataset.md, 'The CPU')")
     add_quiet(b)
     b.set_defaults(func=cmd_data_build)
     i = dsub.add_parser("info", help="counts and histograms of a dataset")

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmark import arith
 from benchmark.data.format import (FORMAT_VERSION, FREE_LABEL_COLUMNS, LABEL_COLUMNS, OUTCOME_COLUMNS, PUSH_COLUMNS,
                                    dataset_checksum, dataset_id, package_versions, read_shard_metadata, sha256_file,
                                    shard_content_digest, table_content_digest, typed_outcomes, typed_table)
@@ -85,15 +86,22 @@ class BuildConfig:
     labels: LabelConfig = field(default_factory=LabelConfig)
     outcomes: OutcomeConfig = field(default_factory=OutcomeConfig)
     writer: WriterSettings = field(default_factory=WriterSettings)  # not in to_dict: encoding, not content
+    arithmetic: str = arith.DEFAULT  # benchmark.arith: "numpy" (the format-3 reference) or "fixed" (any CPU alike)
+
+    def __post_init__(self):
+        arith.check_mode(self.arithmetic, "BuildConfig.arithmetic")
 
     def to_dict(self) -> dict:
-        return {
+        out = {
             "seed": self.seed,
             "physics": asdict(self.physics),
             "forces": asdict(self.forces),
             "labels": {"stop_speed": self.labels.stop_speed, "sample_ticks": list(self.labels.sample_ticks)},
             "outcomes": self.outcomes.to_dict(),
         }
+        if self.arithmetic != arith.DEFAULT:  # absent for the default: the builds made before it keep their digest
+            out["arithmetic"] = self.arithmetic
+        return out
 
 
 def build_config_of(manifest: dict, where) -> BuildConfig:
@@ -120,9 +128,12 @@ def build_config_of(manifest: dict, where) -> BuildConfig:
     def outcomes(noise=None, splits=("val", "test"), **rest):
         return OutcomeConfig(noise=PERCEPTION_NOISE if noise is None else Noise(**noise), splits=tuple(splits), **rest)
 
+    mode = build.get("arithmetic", arith.DEFAULT)
+    if mode not in arith.MODES:
+        raise DatasetError(f"{where}: field 'build.arithmetic' must be one of {', '.join(arith.MODES)}, got {mode!r}")
     return BuildConfig(seed=int(build.get("seed", 0)), physics=section("physics", PhysicsConfig),
                        forces=section("forces", ForceConfig), labels=section("labels", labels),
-                       outcomes=section("outcomes", outcomes))
+                       outcomes=section("outcomes", outcomes), arithmetic=mode)
 
 
 def build_digest(source: SceneSource, config: BuildConfig) -> str:
@@ -284,12 +295,13 @@ def build_shard(source: SceneSource, scene_id: str, config: BuildConfig, out: Pa
 
     rng = scene_rng(config.seed, scene_id)
     load_rng, force_rng, outcome_rng = rng.spawn(3)
-    t0 = time.perf_counter()
-    images = source.load(scene_id, load_rng)
-    t1 = time.perf_counter()
-    split = source.split_of(scene_id, config.seed)
-    rows, trajectories, counts, outcomes = simulate_scene(images, force_rng, config, split, timings, outcome_rng)
-    t2 = time.perf_counter()
+    with arith.arithmetic(config.arithmetic):  # the scene, its pictures and its pushes in the build's arithmetic
+        t0 = time.perf_counter()
+        images = source.load(scene_id, load_rng)
+        t1 = time.perf_counter()
+        split = source.split_of(scene_id, config.seed)
+        rows, trajectories, counts, outcomes = simulate_scene(images, force_rng, config, split, timings, outcome_rng)
+        t2 = time.perf_counter()
     writer = config.writer
 
     final = out / "scenes" / scene_id

@@ -13,7 +13,11 @@ sequence ends at its first stop and is stored as ``SEQUENCE_LENGTH`` labels padd
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+from benchmark import arith
 
 NUM_DIRECTIONS = 17
 STOP = 17  # the stop class index
@@ -35,6 +39,21 @@ def _direction_vectors() -> np.ndarray:
 DIRECTIONS: np.ndarray = _direction_vectors()  # (17, 3) unit vectors, row i is class i
 DIRECTIONS.setflags(write=False)
 
+
+def _direction_vectors_fixed() -> np.ndarray:
+    """:data:`DIRECTIONS` from the C library's sine and cosine, one value at a time (``benchmark.arith``, fixed)."""
+    c = math.sqrt(0.5)
+    rows = []
+    for scale, z in ((1.0, 0.0), (c, -c)):
+        for k in range(8):
+            az = math.radians(45.0 * k)
+            rows.append([scale * math.cos(az), scale * math.sin(az), z])
+    return np.array(rows + [[0.0, 0.0, -1.0]])
+
+
+_FIXED_DIRECTIONS = _direction_vectors_fixed()
+_FIXED_DIRECTIONS.setflags(write=False)
+
 _AZIMUTH_NAMES = ("right", "right-away", "away", "left-away", "left", "left-toward", "toward", "right-toward")
 CLASS_NAMES: tuple[str, ...] = (
     _AZIMUTH_NAMES
@@ -51,8 +70,12 @@ def quantise(velocities: np.ndarray, stop_speed: float = DEFAULT_STOP_SPEED) -> 
     v = np.asarray(velocities, dtype=np.float64)
     if v.shape[-1] != 3:
         raise ValueError(f"velocities must have a last axis of size 3, got shape {v.shape}")
-    speed = np.linalg.norm(v, axis=-1)
-    cosine = v @ DIRECTIONS.T  # (..., 17), proportional to the cosine
+    if arith.fixed():
+        speed = arith.row_norms(v)[..., 0]
+        cosine = arith.fixed_matmul(v, _FIXED_DIRECTIONS.T)  # (..., 17), proportional to the cosine
+    else:
+        speed = np.linalg.norm(v, axis=-1)
+        cosine = v @ DIRECTIONS.T
     return np.where(speed < stop_speed, STOP, np.argmax(cosine, axis=-1)).astype(np.int64)
 
 

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from benchmark import arith
 from benchmark.scenes.model import Box, Layout
 
 WALL_THICKNESS = 0.10  # metres: the default thickness of every wall slab (physics and rendering)
@@ -53,14 +54,14 @@ def wall_slabs(layout: Layout, camera_xy, thickness: float = WALL_THICKNESS) -> 
     slabs = []
     for seg in layout.walls:
         a, b = np.asarray(seg[0], float), np.asarray(seg[1], float)
-        length = float(np.linalg.norm(b - a))
+        length = arith.norm(b - a)
         d = (b - a) / length
         n = np.array([-d[1], d[0]])  # one side; flipped below to point out of the room
         mid = (a + b) / 2.0
         if poly is not None:
             outward = not point_in_polygon(*(mid + 0.01 * n), poly)
         else:
-            outward = float(np.dot(mid - np.asarray(camera_xy, float)[:2], n)) > 0.0
+            outward = float(arith.matmul(mid - np.asarray(camera_xy, float)[:2], n)) > 0.0
         if not outward:
             n = -n
         ext = []  # lengthening past a, past b
@@ -90,8 +91,8 @@ def ray_box_interval(origin, directions: np.ndarray, box: Box, dtype=np.float64)
     ``t_near > t_far``); ``axis`` is the box axis (0, 1, 2) of the face where it enters. A ray parallel to a
     slab's planes gives no bound from that slab. ``dtype`` is the precision of the per-ray work."""
     R = box.rotation()
-    o = (np.asarray(origin, float) - box.center) @ R  # the origin in the box frame
-    d = np.asarray(directions, dtype) @ R.astype(dtype)
+    o = arith.matmul(np.asarray(origin, float) - box.center, R)  # the origin in the box frame
+    d = arith.matmul(np.asarray(directions, dtype), R.astype(dtype))
     h = box.half_extents.astype(dtype)
     o = o.astype(dtype)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -111,8 +112,8 @@ def ray_box(origin, direction, box: Box) -> RayHit | None:
     if enter > leave or leave < 0 or enter < 0:  # a miss, or the origin is inside the box
         return None
     normal_local = np.zeros(3)
-    normal_local[axis] = -np.sign((direction @ box.rotation())[axis])
-    return RayHit(np.asarray(origin) + enter * direction, box.rotation() @ normal_local, enter)
+    normal_local[axis] = -np.sign(arith.matmul(direction, box.rotation())[axis])
+    return RayHit(np.asarray(origin) + enter * direction, arith.matmul(box.rotation(), normal_local), enter)
 
 
 # ---- footprint overlap -------------------------------------------------------------------------------------

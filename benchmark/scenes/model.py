@@ -44,6 +44,7 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmark import arith
 from benchmark.errors import SceneError
 from benchmark.files.atomic import write_json
 from benchmark.scenes.categories import KNOWN_CATEGORIES, is_static
@@ -67,9 +68,9 @@ class Camera:
 
     def project(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """World points (N, 3) -> pixels (N, 2) and camera depth z (N,)."""
-        p_cam = (np.asarray(points, float) - self.position) @ self.R.T  # (N, 3)
+        p_cam = arith.matmul(np.asarray(points, float) - self.position, self.R.T)  # (N, 3)
         z = p_cam[:, 2]
-        uvw = p_cam @ self.K.T
+        uvw = arith.matmul(p_cam, self.K.T)
         with np.errstate(divide="ignore", invalid="ignore"):
             uv = uvw[:, :2] / uvw[:, 2:3]
         return uv, z
@@ -78,10 +79,15 @@ class Camera:
         """Unit world-frame directions (N, 3) of the rays through pixel coordinates (u, v) (pixel centres at .5)."""
         u = np.atleast_1d(np.asarray(u, float))
         v = np.atleast_1d(np.asarray(v, float))
-        pix = np.stack([u, v, np.ones_like(u)], axis=1)
-        d_cam = pix @ np.linalg.inv(self.K).T
-        d = d_cam @ self.R  # camera -> world: R^T d
-        return d / np.linalg.norm(d, axis=1, keepdims=True)
+        if arith.fixed():  # K^-1 (u, v, 1) solved from K's upper triangle: no LAPACK
+            (fx, s, cx), (_, fy, cy) = self.K[0], self.K[1]
+            yc = (v - cy) / fy
+            d_cam = np.stack([(u - cx - s * yc) / fx, yc, np.ones_like(u)], axis=1)
+        else:
+            pix = np.stack([u, v, np.ones_like(u)], axis=1)
+            d_cam = pix @ np.linalg.inv(self.K).T
+        d = arith.matmul(d_cam, self.R)  # camera -> world: R^T d
+        return d / arith.row_norms(d)
 
 
 def rotation_from_angles(pitch_deg: float, yaw_deg: float = 0.0) -> np.ndarray:
@@ -93,7 +99,7 @@ def rotation_from_angles(pitch_deg: float, yaw_deg: float = 0.0) -> np.ndarray:
     y = math.radians(yaw_deg)
     yaw = np.array([[math.cos(y), -math.sin(y), 0], [math.sin(y), math.cos(y), 0], [0, 0, 1]])  # about world z
     # R maps world -> camera: first undo yaw, then the level frame, then pitch about the camera x axis.
-    return pitch @ level @ yaw.T
+    return arith.matmul(arith.matmul(pitch, level), yaw.T)
 
 
 @dataclass
@@ -111,7 +117,7 @@ class Box:
     def corners(self) -> np.ndarray:
         """The 8 corners (8, 3) in the world frame."""
         signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
-        return self.center + (signs * self.half_extents) @ self.rotation().T
+        return self.center + arith.matmul(signs * self.half_extents, self.rotation().T)
 
     @property
     def bottom(self) -> float:
@@ -125,7 +131,7 @@ class Box:
         """The 4 bottom corners' (x, y) in order around the box (4, 2)."""
         hx, hy = self.half_extents[:2]
         local = np.array([[-hx, -hy], [hx, -hy], [hx, hy], [-hx, hy]])
-        return self.center[:2] + local @ self.rotation()[:2, :2].T
+        return self.center[:2] + arith.matmul(local, self.rotation()[:2, :2].T)
 
 
 @dataclass

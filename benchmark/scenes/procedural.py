@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from benchmark import arith
 from benchmark.scenes.furniture import SIZE_PRIORS, FIXTURES, WALL_PIECES, WALL_FIXTURES, ONCE_PER_ROOM, FOLLOWERS, FREE_PIECES, SUPPORT_MENU, FACING  # noqa: F401  (SIZE_PRIORS is public here)
 from benchmark.scenes.geometry import separating_axis
 from benchmark.scenes.model import Box, Camera, Layout, Scene, SceneObject, rotation_from_angles
@@ -431,7 +432,7 @@ def supporter_of(scene: Scene, obj: SceneObject, tol: float = 1e-6) -> SceneObje
         if other is obj or abs(other.box.top - obj.box.bottom) > tol:
             continue
         d = obj.box.center[:2] - other.box.center[:2]
-        local = other.box.rotation()[:2, :2].T @ d
+        local = arith.matmul(other.box.rotation()[:2, :2].T, d)
         if np.all(np.abs(local) <= other.box.half_extents[:2] + tol):
             return other
     return None

@@ -19,6 +19,7 @@ from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
+from benchmark import arith
 from benchmark.scenes.model import Box, Scene
 
 
@@ -60,5 +61,5 @@ def perturb_scene(scene: Scene, rng: np.random.Generator, noise: Noise) -> tuple
 
 def carry_point(point: np.ndarray, old: Box, new: Box) -> np.ndarray:
     """The world point at the same place of the box's own frame (scaled with the box) after a perturbation."""
-    local = old.rotation().T @ (np.asarray(point, float) - old.center) / old.half_extents
-    return new.center + new.rotation() @ (local * new.half_extents)
+    local = arith.matmul(old.rotation().T, np.asarray(point, float) - old.center) / old.half_extents
+    return new.center + arith.matmul(new.rotation(), local * new.half_extents)

@@ -44,6 +44,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from benchmark import arith
 from benchmark.errors import PhysicsError
 from benchmark.labels.directions import SAMPLE_TICKS
 from benchmark.scenes.geometry import WALL_THICKNESS, wall_slabs, yaw_quaternion
@@ -78,8 +79,8 @@ def event_conventions() -> dict:
 
 def distance_to_box(box: Box, point) -> float:
     """Euclidean distance (m) of ``point`` from the upright oriented ``box``; 0 inside or on it."""
-    local = box.rotation().T @ (np.asarray(point, float) - box.center)
-    return float(np.linalg.norm(np.maximum(np.abs(local) - box.half_extents, 0.0)))
+    local = arith.matmul(box.rotation().T, np.asarray(point, float) - box.center)
+    return arith.norm(np.maximum(np.abs(local) - box.half_extents, 0.0))
 
 
 @dataclass(frozen=True)
@@ -152,7 +153,7 @@ class PushEvents:
 def _tilt_deg(orientation: np.ndarray) -> np.ndarray:
     """(n,) degrees between each quaternion's (x, y, z, w) body z axis and world up."""
     x, y = orientation[:, 0], orientation[:, 1]
-    return np.degrees(np.arccos(np.clip(1.0 - 2.0 * (x * x + y * y), -1.0, 1.0)))
+    return arith.arccos_deg(np.clip(1.0 - 2.0 * (x * x + y * y), -1.0, 1.0))
 
 
 def _lowest_z(position: np.ndarray, orientation: np.ndarray, half_extents: np.ndarray) -> np.ndarray:
@@ -294,7 +295,7 @@ class Simulator:
         for o in movable:
             body = self.body_of[o]
             pos = np.array(self._call(p.getBasePositionAndOrientation, body)[0])
-            if np.linalg.norm(pos - start[o]) > c.settle_tolerance:
+            if arith.norm(pos - start[o]) > c.settle_tolerance:
                 self.unstable.add(o)
             self._call(p.resetBaseVelocity, body, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
         self._state = self._call(p.saveState)
@@ -371,7 +372,7 @@ class Simulator:
     def _events(self, obj, body: int, start_pos, start_orn, traj: Trajectory, new_contacts: set[int]) -> PushEvents:
         id_of = {b: o for o, b in self.body_of.items()}
         walls = set(self.walls)
-        displacement = float(np.linalg.norm(traj.position[-1] - start_pos)) if traj.ticks else 0.0
+        displacement = arith.norm(traj.position[-1] - start_pos) if traj.ticks else 0.0
         start_low = float(_lowest_z(start_pos[None], start_orn[None], obj.box.half_extents)[0])
         # where it ends, not its deepest point: a box that topples onto the floor dips into it for a few ticks
         lowest = float(_lowest_z(traj.position[-1:], traj.orientation[-1:], obj.box.half_extents)[0]) \
@@ -392,7 +393,7 @@ class Simulator:
         if impulse.shape != (3,) or not np.all(np.isfinite(impulse)):
             raise PhysicsError(f"{where}: impulse must be 3 finite numbers, got {impulse.tolist()}")
         scale = float(np.abs(impulse).max())
-        magnitude = scale * float(np.linalg.norm(impulse / scale)) if scale > 0 else 0.0  # no overflow at 1e300
+        magnitude = scale * arith.norm(impulse / scale) if scale > 0 else 0.0  # no overflow at 1e300
         if not magnitude <= MAX_IMPULSE:
             raise PhysicsError(f"{where}: impulse {impulse.tolist()} (|J| = {magnitude:.4g} N s) exceeds the bound "
                                f"{MAX_IMPULSE:g} N s (sim.physics.MAX_IMPULSE)")
@@ -410,10 +411,10 @@ class Simulator:
         lin, ang = self._call(p.getBaseVelocity, body)
         R = np.array(self._call(p.getMatrixFromQuaternion, orn)).reshape(3, 3)
         with np.errstate(divide="ignore", invalid="ignore"):  # a degenerate box: non-finite, refused by push()
-            inertia_world_inv = R @ np.diag(1.0 / inertia_local) @ R.T
+            inertia_world_inv = arith.matmul(arith.matmul(R, np.diag(1.0 / inertia_local)), R.T)
             r = point - np.array(pos)
             new_lin = np.array(lin) + impulse / mass
-            new_ang = np.array(ang) + inertia_world_inv @ np.cross(r, impulse)
+            new_ang = np.array(ang) + arith.matmul(inertia_world_inv, np.cross(r, impulse))
         return new_lin.tolist(), new_ang.tolist()
 
     def close(self) -> None:

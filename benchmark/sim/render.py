@@ -43,6 +43,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from benchmark import arith
 from benchmark.files.images import write_png
 from benchmark.scenes.geometry import WALL_THICKNESS, wall_slabs, yaw_quaternion
 from benchmark.scenes.model import Camera, Scene
@@ -82,8 +83,8 @@ def gl_matrices(camera: Camera, near: float, far: float) -> tuple[list[float], l
     W, H = camera.width, camera.height
     D = np.diag([1.0, -1.0, -1.0])  # OpenCV camera axes -> OpenGL camera axes
     view = np.eye(4)
-    view[:3, :3] = D @ camera.R
-    view[:3, 3] = -(D @ camera.R) @ np.asarray(camera.position, float)
+    view[:3, :3] = arith.matmul(D, camera.R)
+    view[:3, 3] = arith.matmul(-arith.matmul(D, camera.R), np.asarray(camera.position, float))
     fx, fy = camera.K[0, 0], camera.K[1, 1]
     # TinyRenderer samples pixel column i at screen x = i and row r (from the top) at screen y = H - r, so
     # our pixel centre (i + .5, r + .5) needs these half-pixel shifts of the principal point.
@@ -368,7 +369,7 @@ def _floor_box(scene: Scene, cfg: RenderConfig) -> tuple[list[float], list[float
     e = edges[int(np.argmax(np.hypot(edges[:, 0], edges[:, 1])))]
     yaw = math.atan2(e[1], e[0])
     c, s = math.cos(yaw), math.sin(yaw)
-    local = poly @ np.array([[c, -s], [s, c]])  # rows: points in the edge-aligned frame
+    local = arith.matmul(poly, np.array([[c, -s], [s, c]]))  # rows: points in the edge-aligned frame
     lo, hi = local.min(axis=0) - cfg.wall_thickness, local.max(axis=0) + cfg.wall_thickness
     mid = (lo + hi) / 2
     center = [c * mid[0] - s * mid[1], s * mid[0] + c * mid[1]]
