@@ -14,23 +14,35 @@ from pathlib import Path
 import pytest
 
 from benchmark.data.build import PRESETS, BuildConfig, build_digest
-from benchmark.data.reference import REFERENCE_DATASET_ID, reference_note
+from benchmark.data.reference import FIXED_DATASET_ID, REFERENCE_DATASET_ID, reference_note
 from benchmark.sources import ProceduralSource
 
 RESULTS = Path(__file__).resolve().parents[1] / "leaderboards" / "results"
 OTHER_ID = "f3cf5859ab7404e1f3e8e2da91e556fca4d518855f91ed10320a74c9b2dcbb04"  # what a Zen 3 CPU built
 
 
-def manifest(dataset_id: str, scenes: int = 960, seed: int = 0, source: str = "procedural") -> dict:
+def manifest(dataset_id: str, scenes: int = 960, seed: int = 0, source: str = "procedural",
+             arithmetic: str = "numpy") -> dict:
     """A manifest's identity fields as a build of ``scenes`` procedural scenes writes them."""
+    config = BuildConfig(seed=seed, arithmetic=arithmetic)
     return {"source": source, "dataset_id": dataset_id, "seed": seed, "source_params": {"scenes": scenes},
-            "build_digest": build_digest(ProceduralSource(scenes=scenes), BuildConfig(seed=seed))}
+            "build": config.to_dict(), "build_digest": build_digest(ProceduralSource(scenes=scenes), config)}
 
 
 def test_a_standard_build_of_another_id_says_so_naming_both_ids():
     note = reference_note(manifest(OTHER_ID))
     assert note is not None and "\n" not in note
     assert "f3cf5859ab74" in note and "3bf7692f6666" in note and "docs/dataset.md" in note
+    assert "--arithmetic fixed" in note and "655e35eaee5b" in note  # where a CPU-independent build is
+
+
+def test_a_fixed_arithmetic_standard_build_of_another_id_says_so():
+    assert reference_note(manifest(FIXED_DATASET_ID, arithmetic="fixed")) is None
+    assert reference_note(manifest(REFERENCE_DATASET_ID, arithmetic="fixed")) is not None  # the numpy ID: not it
+    note = reference_note(manifest(OTHER_ID, arithmetic="fixed"))
+    assert note is not None and "\n" not in note
+    assert "fixed arithmetic" in note and "f3cf5859ab74" in note and "655e35eaee5b" in note
+    assert reference_note(manifest(OTHER_ID, scenes=PRESETS["tiny"], arithmetic="fixed")) is None
 
 
 def test_no_note_for_the_reference_itself_nor_for_a_build_that_is_not_the_standard_preset():
