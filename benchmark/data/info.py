@@ -45,6 +45,7 @@ def dataset_info(path, verify: bool = True, full: bool = False) -> dict:
         "path": str(path),
         "source": manifest["source"],
         "seed": manifest["seed"],
+        "arithmetic": (manifest.get("build") or {}).get("arithmetic", "numpy"),  # benchmark.arith
         "checksum": manifest["checksum"],
         "dataset_id": manifest.get("dataset_id"),
         "events": events,
@@ -69,7 +70,8 @@ def format_info(info: dict) -> str:
     c = info["counts"]
     lines = [
         f"dataset   {info['path']}  ID {str(info.get('dataset_id'))[:12]}  (source {info['source']}, seed "
-        f"{info['seed']}, file checksum {info['checksum'][:12]}, {info['verified']})",
+        f"{info['seed']}, {info.get('arithmetic', 'numpy')} arithmetic, file checksum {info['checksum'][:12]}, "
+        f"{info['verified']})",
         f"content   {info['content_digest'][:12]} (the push table's content digest: the same labels give the same "
         f"digest under any pyarrow / pandas version; "
         + ("not recorded at build time)" if info.get("content_digest_recorded") is None else
