@@ -111,3 +111,44 @@ def test_the_build_command_offers_every_mode_with_numpy_the_default():
     from benchmark.cli.data import ARITHMETIC_MODES
 
     assert set(ARITHMETIC_MODES) == set(arith.MODES) and ARITHMETIC_MODES[0] == arith.DEFAULT
+
+
+@pytest.fixture(scope="module")
+def fixed_build(tmp_path_factory):
+    """A 3-scene build with the fixed arithmetic (a few seconds)."""
+    from benchmark.data.build import OutcomeConfig, build_dataset
+
+    out = tmp_path_factory.mktemp("fixed") / "data"
+    build_dataset(ProceduralSource(scenes=3), out, BuildConfig(seed=0, outcomes=OutcomeConfig(samples=2),
+                                                               arithmetic="fixed"), workers=1, progress=False)
+    return out
+
+
+def test_a_fixed_build_records_its_arithmetic_and_data_info_names_it(fixed_build, capsys):
+    from benchmark import cli
+
+    manifest = json.loads((fixed_build / "manifest.json").read_text())
+    assert manifest["build"]["arithmetic"] == "fixed"
+    assert cli.main(["data", "info", str(fixed_build), "--no-verify"]) == 0
+    assert "fixed arithmetic" in capsys.readouterr().out.splitlines()[0]
+
+
+def test_a_re_simulated_push_of_a_fixed_build_repeats_its_label(fixed_build):
+    """``simulate --push`` computes in the dataset's arithmetic: every stored push of the first test scene
+    comes out with its stored label (outside the context, the push would be simulated with numpy's)."""
+    import pandas as pd
+
+    from benchmark.cli.data import _stored_push, simulate_push
+    from benchmark.data.format import LABEL_COLUMNS
+
+    table = pd.read_parquet(fixed_build / "pushes.parquet")
+    rows = table[table["scene_id"] == table.loc[table["split"] == "test", "scene_id"].iloc[0]]
+    assert len(rows) > 0
+    for push_id in rows["push_id"]:
+        manifest, row, scene = _stored_push(fixed_build, push_id)
+        config = build_config_of(manifest, "manifest.json")
+        assert config.arithmetic == "fixed"
+        got = simulate_push(scene, int(row["object_id"]), row[["impact_x", "impact_y", "impact_z"]].tolist(),
+                            row[["force_x", "force_y", "force_z"]].to_numpy(float), config)
+        assert got["labels"] == [int(row[c]) for c in LABEL_COLUMNS], push_id
+        assert arith.mode() == "numpy"  # the context ends with the call
