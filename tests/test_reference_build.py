@@ -54,11 +54,16 @@ def test_no_note_for_the_reference_itself_nor_for_a_build_that_is_not_the_standa
     assert reference_note(edited) is None
 
 
-def test_the_committed_results_are_keyed_to_the_reference_id():
+def test_the_committed_results_are_keyed_to_the_reference_or_the_fixed_id():
+    """Every record folder is the reference build's or the fixed arithmetic's (the table being re-run on it), and
+    every record in a folder carries that folder's whole ID: a run on another build cannot slip into either."""
     folders = sorted(p.name for p in RESULTS.iterdir() if p.is_dir())
     assert REFERENCE_DATASET_ID[:12] in folders, folders
-    records = sorted((RESULTS / REFERENCE_DATASET_ID[:12]).glob("*/*.json"))
-    assert records and {json.loads(r.read_text())["dataset_id"] for r in records} == {REFERENCE_DATASET_ID}
+    assert set(folders) <= {REFERENCE_DATASET_ID[:12], FIXED_DATASET_ID[:12]}, folders
+    for full in (REFERENCE_DATASET_ID, FIXED_DATASET_ID):
+        records = sorted((RESULTS / full[:12]).glob("*/*.json"))
+        assert {json.loads(r.read_text())["dataset_id"] for r in records} <= {full}
+    assert sorted((RESULTS / REFERENCE_DATASET_ID[:12]).glob("*/*.json"))
 
 
 BUILD = ("import sys; from benchmark.data.build import BuildConfig, OutcomeConfig, build_dataset; "
