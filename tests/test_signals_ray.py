@@ -52,7 +52,8 @@ def _start(args, cwd, ray_tmp) -> tuple[subprocess.Popen, list[str]]:
     return proc, lines
 
 
-def _until(condition, proc, lines, what: str, timeout: float = 180.0) -> None:
+def _until(condition, proc, lines, what: str, timeout: float = 360.0) -> None:
+    # 360 s: with a training run beside the suite on 2 cores a Ray worker took over 180 s to start training
     end = time.monotonic() + timeout
     while not condition():
         assert proc.poll() is None, f"exited {proc.returncode} before {what}: {''.join(lines)[-3000:]}"
