@@ -978,14 +978,16 @@ def write_plots(g: Group, folder) -> list[Path]:
     paths.append(_save(plt, fig, folder / f"{g.name}_bars.png"))
 
     curves = _relaxed(g)
+    tab20 = plt.get_cmap("tab20").colors
+    colours = tab20[0::2] + tab20[1::2]  # the dark ten first: the first ten curves never share a hue
     legend_rows = math.ceil(len(curves) / 3)
     fig, axes = plt.subplots(1, 2, figsize=(9.5, 4.0 + 0.18 * legend_rows), dpi=120)
     for ax, (key, ks, xlabel) in zip(axes, (("knear", KNEAR_KS, "k (nearest directions counted as right)"),
                                             ("edit", EDIT_KS, "k (edit distance)"))):
         for i, (label, (mean, std)) in enumerate(curves.items()):  # 20 colours, then dashed: no two curves alike
             ax.errorbar(ks, [mean[f"{key}_{k}"] for k in ks], yerr=[std[f"{key}_{k}"] for k in ks], marker="o",
-                        markersize=3, capsize=2, label=label, color=CURVE_COLOURS[i % len(CURVE_COLOURS)],
-                        linestyle="-" if i < len(CURVE_COLOURS) else "--")
+                        markersize=3, capsize=2, label=label, color=colours[i % len(colours)],
+                        linestyle="-" if i < len(colours) else "--")
         ax.set_xticks(list(ks))
         ax.set_xlabel(xlabel)
         ax.set_ylim(0, 100)
@@ -1015,12 +1017,6 @@ def write_plots(g: Group, folder) -> list[Path]:
         slug = "".join(ch if ch.isalnum() else "_" for ch in label).strip("_")
         paths.append(_save(plt, fig, folder / f"{g.name}_held_out_{slug}.png"))
     return paths
-
-
-# matplotlib's tab20 in pairs' order (dark ones first), so that the first ten curves never share a hue
-CURVE_COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22",
-                 "#17becf", "#aec7e8", "#ffbb78", "#98df8a", "#ff9896", "#c5b0d5", "#c49c94", "#f7b6d2", "#c7c7c7",
-                 "#dbdb8d", "#9edae5")
 
 
 def _relaxed(g: Group) -> dict:

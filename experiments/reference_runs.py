@@ -85,8 +85,8 @@ def main() -> int:
             print(f"[reference_runs] {model} seed {seed}: skipped, no finished {source} seed {seed} to read", flush=True)
             continue
         # the command beside this interpreter: a venv's python runs the venv's forscene-bench without activating it
-        cmd = [str(Path(sys.executable).with_name("forscene-bench")), "run", "--model", model, "--seed", str(seed), "--data", args.data,
-               "--runs-dir", args.runs_dir, "--quiet", *[x for s in sets for x in ("--set", s)]]
+        cmd = [str(Path(sys.executable).with_name("forscene-bench")), "run", "--model", model, "--seed", str(seed),
+               "--data", args.data, "--runs-dir", args.runs_dir, "--quiet", *[x for s in sets for x in ("--set", s)]]
         print(f"[reference_runs] {time.strftime('%H:%M:%S')} {' '.join(cmd)}", flush=True)
         t0 = time.perf_counter()
         rc = subprocess.call(cmd)
